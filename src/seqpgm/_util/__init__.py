@@ -1,0 +1,1 @@
+"""Private helpers shared by the parts of seqpgm (not public API)."""

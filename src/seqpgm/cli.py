@@ -1,0 +1,69 @@
+"""The ``seqpgm`` command line: one sub-command group per part (``mrf``; ``rl`` and ``market``
+as they land) and ``demo``.
+
+Errors a user can cause end the command with one line on stderr and exit status 1, never a
+traceback; wrong options are reported by the parser with exit status 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from seqpgm import __version__
+from seqpgm.errors import SeqpgmError
+from seqpgm.mrf._cli import app as mrf_app
+
+app = typer.Typer(
+    name="seqpgm",
+    help="Skill-Action RL, higher-order MRFs and MRF-coupled stock prediction "
+    "(the systems of the thesis 'Sequence learning using deep neural networks with "
+    "flexibility and interpretability').",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+app.add_typer(mrf_app, name="mrf")
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"seqpgm {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """seqpgm command line."""
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Directory for the demo's outputs.")] = Path("demo-out"),
+) -> None:
+    """Run the main jobs end to end on built-in data, each for a short while."""
+    from seqpgm.mrf._cli import run_inference_demo
+
+    typer.echo("== MRF: exact MAP inference on a noisy 128x128 checkerboard ==")
+    run_inference_demo(out / "mrf")
+    typer.echo(f"demo outputs are in {out}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``seqpgm`` script and of ``python -m seqpgm``."""
+    try:
+        app(args=argv, prog_name="seqpgm")
+    except SeqpgmError as exc:
+        typer.echo(f"seqpgm: error: {exc}", err=True)
+        sys.exit(1)

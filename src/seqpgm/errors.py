@@ -1,0 +1,42 @@
+"""Errors a user of seqpgm can cause.
+
+Every problem with user input (arrays, files, configs, command-line options) raises a
+:class:`SeqpgmError` or one of its subclasses. The message names the argument, field, file or row
+that is wrong and says what would be valid. ``SeqpgmError`` is a :class:`ValueError`, so code that
+already catches ``ValueError`` keeps working.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "BackendError",
+    "ConfigError",
+    "DataError",
+    "DependencyError",
+    "InputError",
+    "SeqpgmError",
+]
+
+
+class SeqpgmError(ValueError):
+    """Base class of every error that bad user input can cause in seqpgm."""
+
+
+class InputError(SeqpgmError):
+    """An array or argument passed to a function has the wrong shape, type or values."""
+
+
+class DataError(SeqpgmError):
+    """A data file cannot be read or does not hold what it should."""
+
+
+class ConfigError(SeqpgmError):
+    """A configuration file or mapping has unknown keys or invalid values."""
+
+
+class BackendError(SeqpgmError):
+    """A numerical backend cannot solve the problem as asked (e.g. an integer overflow)."""
+
+
+class DependencyError(SeqpgmError, ImportError):
+    """An optional dependency needed for the requested feature is not installed."""

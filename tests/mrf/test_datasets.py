@@ -1,0 +1,60 @@
+import numpy as np
+import pytest
+
+from seqpgm.errors import InputError
+from seqpgm.mrf import LowerLinearEnvelope
+from seqpgm.mrf.datasets import checkerboard, square_cliques
+
+
+def test_square_cliques_tile_the_grid():
+    cliques = square_cliques(4, 2)
+    assert cliques.tolist() == [[0, 1, 4, 5], [2, 3, 6, 7], [8, 9, 12, 13], [10, 11, 14, 15]]
+
+
+def test_monotonous_board_matches_eq_4_35():
+    mrf, truth = checkerboard(size=32, square=8, eta=(0.5, 0.1), seed=3)
+    assert mrf.n_nodes == 32 * 32 and mrf.n_cliques == 16 and mrf.n_edges == 0
+    assert mrf.grid_shape == (32, 32)
+    board = truth.reshape(32, 32)
+    assert board[0, 0] == 0 and board[0, 8] == 1 and board[8, 0] == 1 and board[8, 8] == 0
+    for clique in mrf.cliques:  # every square is one colour
+        assert np.unique(truth[clique]).size == 1
+    np.testing.assert_array_equal(mrf.unary[:, 0], 0.0)
+    x = mrf.unary[:, 1]
+    black, white = truth == 0, truth == 1
+    assert np.all((x[black] >= 0.5 - 1) & (x[black] <= 0.5 + 1))
+    assert np.all((x[white] >= -0.1 - 1) & (x[white] <= -0.1 + 1))
+    assert abs(x[black].mean() - 0.5) < 0.05 and abs(x[white].mean() + 0.1) < 0.05
+    for weights in mrf.clique_weights:
+        np.testing.assert_allclose(weights, 1 / 64)
+
+
+def test_seed_gives_the_same_board():
+    a, _ = checkerboard(size=32, square=8, seed=1)
+    b, _ = checkerboard(size=32, square=8, seed=1)
+    c, _ = checkerboard(size=32, square=8, seed=2)
+    np.testing.assert_array_equal(a.unary, b.unary)
+    assert not np.array_equal(a.unary, c.unary)
+
+
+def test_consistency_envelope_recovers_the_default_board():
+    mrf, truth = checkerboard()
+    result = mrf.map(LowerLinearEnvelope([300.0, -300.0], [0.0, 300.0]))
+    assert np.mean(result.labels == truth) == 1.0
+    assert np.mean((mrf.unary[:, 1] < 0) == truth) < 0.6  # the unaries alone are poor
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"size": 100}, "multiple of square"),
+        ({"size": 0}, "positive integer"),
+        ({"square": 2.5}, "positive integer"),
+        ({"eta": (0.1,)}, "two finite numbers"),
+        ({"eta": (0.1, np.nan)}, "two finite numbers"),
+        ({"kind": "striped"}, "kind must be one of"),
+    ],
+)
+def test_bad_arguments(kwargs, message):
+    with pytest.raises(InputError, match=message):
+        checkerboard(**kwargs)

@@ -1,0 +1,100 @@
+import json
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+import seqpgm
+from seqpgm.cli import app
+
+runner = CliRunner()
+
+COMMANDS = [[], ["demo"], ["mrf"], ["mrf", "infer-checkerboard"]]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_help(command):
+    result = runner.invoke(app, [*command, "--help"])
+    assert result.exit_code == 0, result.output
+    assert "Usage" in result.output
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0
+    assert result.output.strip() == f"seqpgm {seqpgm.__version__}"
+
+
+def test_python_dash_m_runs_the_cli():
+    proc = subprocess.run(
+        [sys.executable, "-m", "seqpgm", "--version"], capture_output=True, text=True, check=False
+    )
+    assert proc.returncode == 0
+    assert proc.stdout.strip() == f"seqpgm {seqpgm.__version__}"
+
+
+def test_infer_checkerboard_writes_figure_and_summary(tmp_path):
+    result = runner.invoke(app, ["mrf", "infer-checkerboard", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "pixel accuracy 100.00%" in result.output
+    png = tmp_path / "inference.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((tmp_path / "inference.json").read_text())
+    assert summary["pixel_accuracy"] == 1.0
+    assert summary["backend"] == "separable"
+    assert summary["unary_only_accuracy"] < 0.6
+
+
+def test_infer_checkerboard_with_a_graph_backend(tmp_path):
+    result = runner.invoke(
+        app,
+        [
+            "mrf",
+            "infer-checkerboard",
+            "--out",
+            str(tmp_path),
+            "--size",
+            "64",
+            "--backend",
+            "pymaxflow",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "(pymaxflow)" in result.output
+
+
+def _run_cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "seqpgm", *args], capture_output=True, text=True, check=False
+    )
+
+
+def test_bad_input_is_one_line_without_traceback(tmp_path):
+    proc = _run_cli("mrf", "infer-checkerboard", "--out", str(tmp_path), "--size", "100")
+    assert proc.returncode == 1
+    assert proc.stderr.strip().count("\n") == 0
+    assert proc.stderr.startswith("seqpgm: error: size must be a multiple of square")
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "inference.png").exists()
+
+
+def test_out_that_is_a_file_is_refused_and_kept(tmp_path):
+    target = tmp_path / "taken"
+    target.write_text("keep me")
+    proc = _run_cli("mrf", "infer-checkerboard", "--out", str(target))
+    assert proc.returncode == 1
+    assert "exists and is not a directory" in proc.stderr
+    assert target.read_text() == "keep me"
+
+
+def test_unknown_option_value_is_a_usage_error(tmp_path):
+    proc = _run_cli("mrf", "infer-checkerboard", "--out", str(tmp_path), "--backend", "gpu")
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+
+
+def test_demo_runs(tmp_path):
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "mrf" / "inference.png").exists()
