@@ -119,8 +119,9 @@ class _CliqueLines:
     b_last: NDArray[np.float64]
     alpha: NDArray[np.float64]  # (n_aux,) a_k − a_{k+1} > 0 of each auxiliary node
     beta: NDArray[np.float64]  # (n_aux,) b_{k+1} − b_k > 0
-    edge_aux: NDArray[np.int64]  # (n_incidences,) auxiliary node of each z–y edge
-    edge_member: NDArray[np.int64]  # (n_incidences,) position in the flat member arrays
+    edge_aux: NDArray[np.int64]  # (n_incidences,) graph node of the auxiliary of each z–y edge
+    edge_node: NDArray[np.int64]  # (n_incidences,) graph node of the MRF node of each edge
+    edge_capacity: NDArray[np.float64]  # (n_incidences,) α_k·w_i
 
 
 def _clique_lines(mrf: BinaryMRF, envelopes: list[LowerLinearEnvelope]) -> _CliqueLines:
@@ -132,13 +133,18 @@ def _clique_lines(mrf: BinaryMRF, envelopes: list[LowerLinearEnvelope]) -> _Cliq
             red = cache[id(env)] = env.reduced()
         reduced.append(red)
     n_cliques = len(reduced)
-    n_members = mrf._members.size
     first = reduced[0]
     if all(r is first for r in reduced):
         # One envelope: auxiliary node k·C + c, edges ordered line by line (k-major), the order
-        # in which Boykov-Kolmogorov ran fastest on the checkerboards.
+        # in which Boykov-Kolmogorov ran fastest on the checkerboards. The index arrays depend
+        # only on the structure and K, so the MRF caches them.
         k1 = first.n_lines - 1
-        edge_aux = (np.arange(k1)[:, None] * n_cliques + mrf._member_clique[None, :]).ravel()
+        key = ("shared", k1)
+        cached = mrf._graph_cache.get(key)
+        if cached is None:
+            aux = (np.arange(k1)[:, None] * n_cliques + mrf._member_clique[None, :]).ravel()
+            cached = mrf._graph_cache[key] = (mrf.n_nodes + aux, np.tile(mrf._members, k1))
+        alpha = first.a[:-1] - first.a[1:]
         return _CliqueLines(
             a_first=np.full(n_cliques, first.a[0]),
             b_first=np.full(n_cliques, first.b[0]),
@@ -146,24 +152,28 @@ def _clique_lines(mrf: BinaryMRF, envelopes: list[LowerLinearEnvelope]) -> _Cliq
             b_last=np.full(n_cliques, first.b[-1]),
             alpha=np.repeat(first.a[:-1] - first.a[1:], n_cliques),
             beta=np.repeat(first.b[1:] - first.b[:-1], n_cliques),
-            edge_aux=edge_aux,
-            edge_member=np.tile(np.arange(n_members), k1),
+            edge_aux=cached[0],
+            edge_node=cached[1],
+            edge_capacity=np.multiply.outer(alpha, mrf._member_weights).ravel(),
         )
     # One envelope per clique: clique c owns auxiliary nodes first_aux[c] … + K_c − 2.
     count = np.array([r.n_lines - 1 for r in reduced], dtype=np.int64)
     first_aux = np.cumsum(count) - count
     reps = count[mrf._member_clique]
-    edge_member = np.repeat(np.arange(n_members), reps)
+    edge_member = np.repeat(np.arange(mrf._members.size), reps)
     rank = np.arange(edge_member.size) - np.repeat(np.cumsum(reps) - reps, reps)
+    edge_aux = np.repeat(first_aux[mrf._member_clique], reps) + rank
+    alpha = np.concatenate([r.a[:-1] - r.a[1:] for r in reduced])
     return _CliqueLines(
         a_first=np.array([r.a[0] for r in reduced]),
         b_first=np.array([r.b[0] for r in reduced]),
         a_last=np.array([r.a[-1] for r in reduced]),
         b_last=np.array([r.b[-1] for r in reduced]),
-        alpha=np.concatenate([r.a[:-1] - r.a[1:] for r in reduced]),
+        alpha=alpha,
         beta=np.concatenate([r.b[1:] - r.b[:-1] for r in reduced]),
-        edge_aux=np.repeat(first_aux[mrf._member_clique], reps) + rank,
-        edge_member=edge_member,
+        edge_aux=mrf.n_nodes + edge_aux,
+        edge_node=mrf._members[edge_member],
+        edge_capacity=alpha[edge_aux] * mrf._member_weights[edge_member],
     )
 
 
@@ -203,9 +213,8 @@ def build_st_graph(
         clique = mrf._member_clique
         weights = mrf._member_weights
         members = mrf._members
-        capacity = lines.alpha[lines.edge_aux] * weights[lines.edge_member]
-        aux_nodes = n + lines.edge_aux
-        member_nodes = members[lines.edge_member]
+        capacity = lines.edge_capacity
+        aux_nodes, member_nodes = lines.edge_aux, lines.edge_node
         if fold == "first":
             # a_1·W_c is linear in y: it goes into the cost of label 1.
             cost1 += np.bincount(members, weights=lines.a_first[clique] * weights, minlength=n)

@@ -109,6 +109,8 @@ class BinaryMRF:
             self._member_weights = _read_only(np.zeros(0))
         self._member_clique = _read_only(np.repeat(np.arange(len(self.cliques)), sizes))
         self._clique_starts = _read_only(np.cumsum(sizes) - sizes)
+        # st-graph index arrays that depend only on the structure (see inference._clique_lines)
+        self._graph_cache: dict[tuple[str, int], tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
 
     @property
     def is_separable(self) -> bool:
