@@ -10,6 +10,8 @@ from __future__ import annotations
 
 __all__ = [
     "BackendError",
+    "NotFittedError",
+    "SolverError",
     "ConfigError",
     "DataError",
     "DependencyError",
@@ -40,3 +42,12 @@ class BackendError(SeqpgmError):
 
 class DependencyError(SeqpgmError, ImportError):
     """An optional dependency needed for the requested feature is not installed."""
+
+
+class SolverError(BackendError):
+    """An optimisation sub-problem (e.g. a quadratic program) failed even after a retry."""
+
+
+class NotFittedError(SeqpgmError, AttributeError):
+    """A learner's ``predict`` (or another method that needs learned state) was called before
+    ``fit``."""

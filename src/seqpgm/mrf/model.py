@@ -109,6 +109,7 @@ class BinaryMRF:
             self._member_weights = _read_only(np.zeros(0))
         self._member_clique = _read_only(np.repeat(np.arange(len(self.cliques)), sizes))
         self._clique_starts = _read_only(np.cumsum(sizes) - sizes)
+        self._cliques_disjoint = bool(np.unique(self._members).size == self._members.size)
         # st-graph index arrays that depend only on the structure (see inference._clique_lines)
         self._graph_cache: dict[tuple[str, int], tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
 
@@ -119,9 +120,19 @@ class BinaryMRF:
         The energy then splits into independent cliques, and :func:`seqpgm.mrf.map_inference`
         solves each exactly in closed form (backend ``'separable'``).
         """
-        if np.any(self.edge_weights > 0):
-            return False
-        return bool(np.unique(self._members).size == self._members.size)
+        return self._cliques_disjoint and not np.any(self.edge_weights > 0)
+
+    def _reweighted(self, unary_weight: float, pairwise_weight: float) -> BinaryMRF:
+        """The same structure with unary costs and edge weights scaled (no re-validation).
+
+        Learners call this at every iteration; the flat clique arrays and the st-graph cache are
+        shared, as they depend on the structure only.
+        """
+        clone = object.__new__(BinaryMRF)
+        clone.__dict__.update(self.__dict__)
+        clone.unary = _read_only(self.unary * unary_weight)
+        clone.edge_weights = _read_only(self.edge_weights * pairwise_weight)
+        return clone
 
     # -- validation ---------------------------------------------------------------------------
     @staticmethod
