@@ -10,13 +10,13 @@ from __future__ import annotations
 
 __all__ = [
     "BackendError",
-    "NotFittedError",
-    "SolverError",
     "ConfigError",
     "DataError",
     "DependencyError",
     "InputError",
+    "NotFittedError",
     "SeqpgmError",
+    "SolverError",
 ]
 
 

@@ -50,7 +50,7 @@ def _squares_with_white_share(
     share: NDArray[np.float64], square: int, rng: np.random.Generator
 ) -> NDArray[np.int8]:
     """Blocks whose white pixels (round(share·square²) of them) sit at random places."""
-    blocks = int(round(np.sqrt(share.size)))
+    blocks = round(np.sqrt(share.size))
     pixels = square * square
     n_white = np.rint(share * pixels).astype(np.int64)
     # a random rank per pixel: the n_white lowest ranks of each square are white
@@ -70,7 +70,7 @@ def _truth(
         # fig. 4.8: a share of the squares has > 85 % black pixels, the rest > 85 % white
         minority = rng.uniform(0.0, 0.15, size=n_squares)
         mostly_black = np.zeros(n_squares, dtype=bool)
-        mostly_black[rng.permutation(n_squares)[: int(round(black_majority * n_squares))]] = True
+        mostly_black[rng.permutation(n_squares)[: round(black_majority * n_squares)]] = True
         share = np.where(mostly_black, minority, 1.0 - minority)
         return _squares_with_white_share(share, square, rng)
     if kind == "uniform":

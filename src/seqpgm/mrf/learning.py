@@ -627,7 +627,7 @@ class EnvelopeSSVM(_EnvelopeLearner):
                     f"violation {entry['violation']:.3g} lines {entry['active_lines']}"
                 )
 
-        def most_violated(theta: NDArray[np.float64]):  # noqa: ANN202
+        def most_violated(theta: NDArray[np.float64]):
             features, losses = [], []
             for mrf, y in zip(mrf_list, label_list, strict=True):
                 y_hat = self._predict_one(mrf, theta, loss_augment=y)
