@@ -10,7 +10,7 @@ from seqpgm.cli import app
 
 runner = CliRunner()
 
-COMMANDS = [[], ["demo"], ["mrf"], ["mrf", "infer-checkerboard"]]
+COMMANDS = [[], ["demo"], ["mrf"], ["mrf", "infer-checkerboard"], ["mrf", "checkerboard"]]
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -44,6 +44,19 @@ def test_infer_checkerboard_writes_figure_and_summary(tmp_path):
     assert summary["pixel_accuracy"] == 1.0
     assert summary["backend"] == "separable"
     assert summary["unary_only_accuracy"] < 0.6
+
+
+def test_existing_outputs_are_kept_unless_overwrite(tmp_path):
+    (tmp_path / "inference.json").write_text("earlier results")
+    proc = _run_cli("mrf", "infer-checkerboard", "--out", str(tmp_path), "--size", "32")
+    assert proc.returncode == 1
+    assert "already holds inference.json" in proc.stderr
+    assert (tmp_path / "inference.json").read_text() == "earlier results"
+    proc = _run_cli(
+        "mrf", "infer-checkerboard", "--out", str(tmp_path), "--size", "32", "--overwrite"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((tmp_path / "inference.json").read_text())["size"] == 32
 
 
 def test_infer_checkerboard_with_a_graph_backend(tmp_path):
@@ -98,3 +111,4 @@ def test_demo_runs(tmp_path):
     result = runner.invoke(app, ["demo", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "mrf" / "inference.png").exists()
+    assert (tmp_path / "mrf-learning" / "results.json").exists()

@@ -52,11 +52,19 @@ def _root(
 def demo(
     out: Annotated[Path, typer.Option(help="Directory for the demo's outputs.")] = Path("demo-out"),
 ) -> None:
-    """Run the main jobs end to end on built-in data, each for a short while."""
+    """Run the main jobs end to end on built-in data, each for a short while.
+
+    The demo's own outputs in OUT are replaced on every run.
+    """
     from seqpgm.mrf._cli import run_inference_demo
+    from seqpgm.mrf.experiments import run_checkerboard
 
     typer.echo("== MRF: exact MAP inference on a noisy 128x128 checkerboard ==")
     run_inference_demo(out / "mrf")
+    typer.echo("== MRF: learning the envelope, LSSVM vs Gould-2015 SSVM (thesis §4.4.2) ==")
+    run_checkerboard(
+        "monotonous", ("lssvm", "ssvm"), 1, out / "mrf-learning", echo=typer.echo, overwrite=True
+    )
     typer.echo(f"demo outputs are in {out}")
 
 

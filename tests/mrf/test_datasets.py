@@ -58,3 +58,35 @@ def test_consistency_envelope_recovers_the_default_board():
 def test_bad_arguments(kwargs, message):
     with pytest.raises(InputError, match=message):
         checkerboard(**kwargs)
+
+
+def _square_white_shares(mrf, truth):
+    return np.array([truth[c].mean() for c in mrf.cliques])
+
+
+def test_unbalanced_board_matches_fig_4_8():
+    mrf, truth = checkerboard("unbalanced", seed=0)
+    share = _square_white_shares(mrf, truth)
+    mostly_black = share < 0.15
+    mostly_white = share > 0.85
+    assert np.all(mostly_black | mostly_white)
+    assert mostly_black.sum() == 48 and mostly_white.sum() == 16  # 75 % / 25 % of 64
+    reverse, truth_b = checkerboard("unbalanced", seed=0, black_majority=0.25)
+    assert (_square_white_shares(reverse, truth_b) < 0.15).sum() == 16
+    # minority pixels are scattered, not a block: some square has a mixed first row
+    assert 0 < share[mostly_black].max() < 0.15
+
+
+def test_uniform_board_matches_fig_4_10():
+    mrf, truth = checkerboard("uniform", size=256, seed=0)
+    share = _square_white_shares(mrf, truth)
+    assert share.min() < 0.05 and share.max() > 0.95
+    # uniform in [0, 1]: each quarter of the range holds roughly a quarter of the 256 squares
+    counts = np.histogram(share, bins=4, range=(0, 1))[0]
+    assert np.all(counts > 40)
+    np.testing.assert_allclose(mrf.clique_values(truth), share)
+
+
+def test_black_majority_is_checked():
+    with pytest.raises(InputError, match="black_majority"):
+        checkerboard("unbalanced", black_majority=1.5)

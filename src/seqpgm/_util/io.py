@@ -14,11 +14,26 @@ from seqpgm.errors import InputError
 __all__ = ["atomic_write", "output_dir", "write_json"]
 
 
-def output_dir(path: str | os.PathLike[str], name: str = "--out") -> Path:
-    """Create (if needed) and return an output directory; a file in the way is an error."""
+def output_dir(
+    path: str | os.PathLike[str],
+    name: str = "--out",
+    owns: tuple[str, ...] = (),
+    overwrite: bool = True,
+) -> Path:
+    """Create (if needed) and return an output directory; a file in the way is an error.
+
+    With ``overwrite=False``, a directory that already holds any of the files named in ``owns``
+    (the outputs of an earlier run) is refused, so nothing saved is lost.
+    """
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise InputError(f"{name} {out} exists and is not a directory")
+    taken = [f for f in owns if (out / f).exists()]
+    if taken and not overwrite:
+        raise InputError(
+            f"{name} {out} already holds {', '.join(taken)} from an earlier run; choose another "
+            "directory or pass --overwrite"
+        )
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -32,6 +32,7 @@ def run_inference_demo(
     seed: int = 0,
     slope: float = 300.0,
     backend: str = "auto",
+    overwrite: bool = True,
 ) -> dict[str, float | int | str]:
     """MAP on a noisy checkerboard with the two-line envelope min(s·W, s·(1 − W)).
 
@@ -43,7 +44,7 @@ def run_inference_demo(
     from seqpgm.mrf.envelope import LowerLinearEnvelope
     from seqpgm.mrf.plots import save_boards
 
-    out = output_dir(out)
+    out = output_dir(out, owns=("inference.png", "inference.json"), overwrite=overwrite)
     mrf, truth = checkerboard("monotonous", size=size, square=square, eta=eta, seed=seed)
     envelope = LowerLinearEnvelope([slope, -slope], [0.0, slope])
     result = mrf.map(envelope, backend=backend)
@@ -92,6 +93,64 @@ def infer_checkerboard(
         float, typer.Option(help="Slope s of the envelope min(s·W, s·(1 − W)).")
     ] = 300.0,
     backend: Annotated[Backend, typer.Option(help="Inference backend.")] = Backend.auto,
+    overwrite: Annotated[bool, typer.Option(help="Replace the outputs of an earlier run.")] = False,
 ) -> None:
     """Exact MAP on a noisy monotonous checkerboard (thesis §4.4.2) with a hand-set envelope."""
-    run_inference_demo(out, size, square, (eta0, eta1), seed, slope, backend.value)
+    run_inference_demo(out, size, square, (eta0, eta1), seed, slope, backend.value, overwrite)
+
+
+class Kind(StrEnum):
+    """Checkerboard kinds of thesis §4.4."""
+
+    monotonous = "monotonous"
+    unbalanced = "unbalanced"
+    uniform = "uniform"
+
+
+class Method(StrEnum):
+    """Learners compared in thesis §4.4."""
+
+    lssvm = "lssvm"
+    ssvm = "ssvm"
+    both = "both"
+
+
+@app.command("checkerboard")
+def checkerboard_experiment(
+    out: Annotated[Path, typer.Option(help="Directory for results.json and the figures.")],
+    kind: Annotated[
+        Kind, typer.Option(help="Board kind (figs. 4.6, 4.8, 4.10).")
+    ] = Kind.monotonous,
+    method: Annotated[Method, typer.Option(help="Learner(s) to train.")] = Method.both,
+    seeds: Annotated[
+        int | None, typer.Option(min=1, help="Train/test board pairs (default 1 or the config's).")
+    ] = None,
+    config: Annotated[
+        Path | None, typer.Option(help="TOML with [board], [lssvm], [ssvm] (and [run]) settings.")
+    ] = None,
+    black_majority: Annotated[
+        float | None,
+        typer.Option(min=0.0, max=1.0, help="Share of mostly-black squares (unbalanced boards)."),
+    ] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier run.")] = False,
+) -> None:
+    """Learn envelopes on a checkerboard and test on a fresh one (thesis §4.4)."""
+    import dataclasses
+
+    from seqpgm.mrf.experiments import CheckerboardConfig, load_config, run_checkerboard
+
+    settings, run = load_config(config) if config is not None else (CheckerboardConfig(), {})
+    if black_majority is not None:
+        settings = dataclasses.replace(
+            settings, board=dataclasses.replace(settings.board, black_majority=black_majority)
+        )
+    methods = ["lssvm", "ssvm"] if method is Method.both else [method.value]
+    run_checkerboard(
+        kind.value,
+        methods,
+        seeds or int(run.get("seeds", 1)),
+        out,
+        settings,
+        echo=typer.echo,
+        overwrite=overwrite,
+    )

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from seqpgm._util.io import atomic_write
 from seqpgm.errors import DependencyError
 
-__all__ = ["save_boards"]
+__all__ = ["save_boards", "save_envelopes"]
 
 
 def _pyplot():
@@ -55,6 +55,54 @@ def save_boards(
         ax.set_title(caption, fontsize=10)
         ax.set_xticks([])
         ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    try:
+        return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    finally:
+        plt.close(fig)
+
+
+def save_envelopes(
+    path: str | os.PathLike[str],
+    envelopes: Sequence[tuple[str, object]],
+    clique_values: NDArray[np.float64],
+    title: str | None = None,
+) -> Path:
+    """Plot learned envelopes over W ∈ [0, 1] with the training cliques' W_c marked.
+
+    Parameters
+    ----------
+    path : path-like
+        The PNG to write (atomically).
+    envelopes : sequence of (caption, LowerLinearEnvelope)
+        One panel each (figs. 4.7, 4.9 and 4.11 of the thesis).
+    clique_values : ndarray, shape (C,)
+        W_c of the training cliques under the ground truth, drawn on each curve.
+    """
+    plt = _pyplot()
+    grid = np.linspace(0.0, 1.0, 501)
+    fig, axes = plt.subplots(1, len(envelopes), figsize=(4.2 * len(envelopes), 3.4), squeeze=False)
+    for ax, (caption, env) in zip(axes[0], envelopes, strict=True):
+        values = np.asarray(env(grid))
+        ax.plot(grid, values, color="tab:blue", lw=2, label="ψ(W)")
+        for a, b in zip(env.reduced().a, env.reduced().b, strict=True):
+            ax.plot(grid, a * grid + b, color="tab:blue", lw=0.6, alpha=0.35)
+        ax.scatter(
+            clique_values,
+            np.asarray(env(clique_values)),
+            s=14,
+            color="tab:red",
+            zorder=3,
+            label="training W_c",
+        )
+        span = values.max() - values.min()
+        ax.set_ylim(values.min() - 0.1 * span - 1e-12, values.max() + 0.1 * span + 1e-12)
+        ax.set_xlim(0.0, 1.0)
+        ax.set_xlabel("W_c(y_c)")
+        ax.set_title(f"{caption}: {env.n_active} active lines", fontsize=10)
+        ax.legend(fontsize=8, loc="best")
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
