@@ -86,7 +86,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument(
-        "--kinds", nargs="+", default=["monotonous", "unbalanced", "uniform"],
+        "--kinds",
+        nargs="+",
+        default=["monotonous", "unbalanced", "uniform"],
         choices=["monotonous", "unbalanced", "uniform"],
     )
     args = parser.parse_args(argv)

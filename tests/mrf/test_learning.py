@@ -92,7 +92,7 @@ def envelope_fit():
 def _check_history(fitted):
     assert len(fitted.history_) == fitted.n_inner_ >= 1
     for entry in fitted.history_:
-        assert HISTORY_KEYS <= set(entry)
+        assert set(entry) >= HISTORY_KEYS
         assert 1 <= entry["outer"] <= fitted.n_outer_
         assert entry["xi"] >= 0.0
     outers = [entry["outer"] for entry in fitted.history_]
@@ -265,12 +265,27 @@ def test_interpolation_features_of_the_ends():
 
 # -- estimator contract ----------------------------------------------------------------------
 def test_same_random_state_gives_the_same_fit():
-    mrf, truth = _board(size=32, square=8)
+    # on the uniform board W takes many values, so the initialisation changes the result
+    mrf, truth = _board("uniform", size=32, square=8)
     first = LatentSSVM(random_state=7).fit([mrf], [truth])
     second = LatentSSVM(random_state=7).fit([mrf], [truth])
     np.testing.assert_array_equal(first.theta_, second.theta_)
     assert first.n_inner_ == second.n_inner_
     assert [h["objective"] for h in first.history_] == [h["objective"] for h in second.history_]
+
+
+def test_random_state_seeds_the_initialisation():
+    mrf, truth = _board("uniform", size=32, square=8)
+
+    def initial(random_state):
+        return LatentSSVM(random_state=random_state)._initial_theta([mrf], [truth])
+
+    np.testing.assert_array_equal(initial(3), initial(3))
+    assert not np.array_equal(initial(3), initial(4))
+    k = 10
+    theta = initial(3)
+    assert theta.shape == (2 * k,)
+    assert theta[0] > 0 and np.all(theta[1:k] < 0) and np.all(theta[k : 2 * k - 1] > 0)
 
 
 @pytest.mark.parametrize("cls", [LatentSSVM, EnvelopeSSVM])
@@ -329,7 +344,7 @@ def test_bad_training_set_raises(cls, case):
 @pytest.mark.parametrize("cls", [LatentSSVM, EnvelopeSSVM])
 def test_learn_pairwise_needs_edges(cls):
     mrf, truth = _board(size=32, square=8)
-    with pytest.raises(SeqpgmError, match="learn_pairwise.*edges"):
+    with pytest.raises(SeqpgmError, match=r"learn_pairwise.*edges"):
         cls(learn_pairwise=True).fit([mrf], [truth])
 
 
@@ -425,11 +440,6 @@ def test_latent_ssvm_projects_solver_round_off_onto_the_constraints():
     assert np.all(fitted._constraints().violations(fitted.theta_) == 0.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: EnvelopeSSVM does not project θ onto θ^pairwise ≥ 0 (project is the identity), "
-    "so solver round-off leaves pairwise_weight_ < 0",
-)
 def test_envelope_ssvm_keeps_pairwise_weight_non_negative_despite_round_off():
     mrf, truth = _board(size=32, square=8)
     grid_mrf = _with_grid_edges(mrf, 32)
@@ -487,25 +497,15 @@ def test_latent_ssvm_truncated_outer_loop_is_not_converged():
     assert {h["outer"] for h in fitted.history_} == {1}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: LatentSSVM.converged_ ignores whether the inner cutting-plane loop converged; "
-    "max_inner=1 returns θ ≈ 0 (score 0.5) with converged_ True",
-)
 def test_latent_ssvm_truncated_inner_loop_is_not_converged():
     mrf, truth = _board(size=32, square=8)
     fitted = LatentSSVM(max_inner=1, random_state=0).fit([mrf], [truth])
     assert fitted.converged_ is False
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: predict reads n_lines / learn_pairwise from the (mutable) hyper-parameters, "
-    "not from the fitted state, so set_params after fit silently garbles predictions",
-)
 def test_predict_after_set_params_uses_the_fitted_model(latent_fit):
     _, fitted = latent_fit
-    mrf, truth = _board(seed=1)
+    mrf, _ = _board(seed=1)
     before = fitted.predict([mrf])[0]
     clone = LatentSSVM(**fitted.get_params())
     clone.__dict__.update({k: v for k, v in fitted.__dict__.items() if k.endswith("_")})

@@ -77,6 +77,11 @@ class _EnvelopeLearner(_Estimator):
             raise NotFittedError(
                 f"this {type(self).__name__} is not fitted yet; call fit(mrfs, labels) first"
             )
+        if self.get_params() != self.fit_params_:
+            changed = sorted(k for k, v in self.get_params().items() if self.fit_params_[k] != v)
+            raise NotFittedError(
+                f"{', '.join(changed)} changed since fit; call fit again before predicting"
+            )
         return self.theta_ if self.learn_pairwise else self.theta_[:-1]
 
     def predict(self, mrfs: Sequence[BinaryMRF]) -> list[NDArray[np.int8]]:
@@ -447,7 +452,7 @@ class LatentSSVM(_EnvelopeLearner):
                     )
 
             # CCCP step 2: the structural SVM of eq. 4.34 with z* fixed.
-            new_theta, _, iterations, _ = _cutting_plane(
+            new_theta, _, iterations, inner_converged = _cutting_plane(
                 problem, self.C, self.max_inner, self.tol, self.qp_solver, record
             )
             n_inner += iterations
@@ -462,7 +467,8 @@ class LatentSSVM(_EnvelopeLearner):
             stalled = best_objective - objective <= self.tol * max(1.0, abs(objective))
             theta, best_objective = new_theta, objective
             if unchanged or stalled:
-                converged = True
+                # an inner loop cut short by max_inner can leave θ "unchanged" without a solution
+                converged = inner_converged
                 break
         self.theta_ = np.concatenate([theta, [] if self.learn_pairwise else [0.0]])
         theta_h, self.unary_weight_, self.pairwise_weight_ = self._split(theta)
@@ -472,6 +478,7 @@ class LatentSSVM(_EnvelopeLearner):
         self.history_ = history
         self.converged_ = converged
         self.fit_seconds_ = time.perf_counter() - started
+        self.fit_params_ = self.get_params()
         return self
 
     def _truth_features(
@@ -584,6 +591,14 @@ class EnvelopeSSVM(_EnvelopeLearner):
         matrix = np.array(rows) if rows else np.zeros((0, d))
         return LinearConstraints(matrix, np.zeros(len(rows)), tuple(names))
 
+    def _project(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Clip solver round-off so that θ^pairwise ≥ 0 exactly."""
+        if not self.learn_pairwise:
+            return theta
+        theta = theta.copy()
+        theta[self.n_samples + 2] = max(theta[self.n_samples + 2], 0.0)
+        return theta
+
     def _split(self, theta: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float]:
         k = self.n_samples
         pairwise = float(theta[k + 2]) if self.learn_pairwise else 0.0
@@ -642,7 +657,7 @@ class EnvelopeSSVM(_EnvelopeLearner):
                 [self._joint_feature(m, y) for m, y in zip(mrf_list, label_list, strict=True)]
             ),
             most_violated=most_violated,
-            project=lambda th: th,
+            project=self._project,
             describe=lambda th: sampled_envelope(self._split(th)[0]).n_active,
         )
         theta, _, iterations, converged = _cutting_plane(
@@ -656,4 +671,5 @@ class EnvelopeSSVM(_EnvelopeLearner):
         self.history_ = history
         self.converged_ = converged
         self.fit_seconds_ = time.perf_counter() - started
+        self.fit_params_ = self.get_params()
         return self

@@ -128,6 +128,11 @@ class BinaryMRF:
         Learners call this at every iteration; the flat clique arrays and the st-graph cache are
         shared, as they depend on the structure only.
         """
+        if not (np.isfinite(unary_weight) and np.isfinite(pairwise_weight)) or pairwise_weight < 0:
+            raise InputError(
+                f"weights must be finite and the pairwise weight ≥ 0 (submodular); got unary "
+                f"{unary_weight}, pairwise {pairwise_weight}"
+            )
         clone = object.__new__(BinaryMRF)
         clone.__dict__.update(self.__dict__)
         clone.unary = _read_only(self.unary * unary_weight)
