@@ -16,6 +16,7 @@ import typer
 from seqpgm import __version__
 from seqpgm.errors import SeqpgmError
 from seqpgm.mrf._cli import app as mrf_app
+from seqpgm.rl._cli import app as rl_app
 
 app = typer.Typer(
     name="seqpgm",
@@ -28,6 +29,7 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 app.add_typer(mrf_app, name="mrf")
+app.add_typer(rl_app, name="rl")
 
 
 def _print_version(value: bool) -> None:
@@ -65,7 +67,24 @@ def demo(
     run_checkerboard(
         "monotonous", ("lssvm", "ssvm"), 1, out / "mrf-learning", echo=typer.echo, overwrite=True
     )
+    typer.echo("== RL: a short Skill-Action run on InvertedPendulum-v5 (thesis Algorithm 1) ==")
+    _rl_demo(out / "rl-sa")
     typer.echo(f"demo outputs are in {out}")
+
+
+def _rl_demo(out: Path) -> None:
+    import shutil
+
+    from seqpgm.rl.train import evaluate, train
+
+    shutil.rmtree(out, ignore_errors=True)  # the demo's own run, replaced each time
+    summary = train("sa", "InvertedPendulum-v5", 20_480, 0, out, progress=False)
+    result = evaluate(out, episodes=5, deterministic=True)
+    typer.echo(
+        f"SA, {summary['steps']} steps: mean training return of the last 20 episodes "
+        f"{summary['final_return_20']:.1f} (a random policy: ≈ 8); evaluation over 5 "
+        f"episodes {result['mean']:.1f} ± {result['std']:.1f}; run directory {out}"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,142 @@
+"""Training throughput of PPO and Skill-Action, and start-up time (JSON lines).
+
+* ``throughput``: steady-state environment steps per second on HalfCheetah-v5 with 1 env,
+  rollout 2048, 10 epochs, minibatch 64 (the thesis / DAC settings). The first update is a
+  warm-up and is excluded; then ``--updates`` updates are timed. Where the time goes is
+  reported as the rollout and update shares and the raw environment's own steps per second.
+  PPO and SA run in the same process, one after the other, so they see the same machine.
+* ``startup``: wall time of ``seqpgm rl train --steps 1`` (imports, environment creation, one
+  step, one update, the run directory) and of importing the package.
+
+Targets: PPO ≥ 1500 steps/s here; SA ≥ 0.8 × PPO measured in the same run.
+
+Usage: ``python benchmarks/rl_throughput.py [--updates 3] [--env HalfCheetah-v5]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+
+def raw_env_steps_per_second(env_id: str, steps: int = 5000) -> float:
+    from seqpgm.rl.envs import make_env
+
+    envs = make_env(env_id, 0, 1)
+    envs.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(steps, 1, envs.single_action_space.shape[0]))
+    start = time.perf_counter()
+    for action in actions:
+        envs.step(action)
+    elapsed = time.perf_counter() - start
+    envs.close()
+    return steps / elapsed
+
+
+def throughput(algo: str, env_id: str, updates: int) -> dict:
+    from seqpgm.rl.algos import ALGORITHMS
+
+    agent = ALGORITHMS[algo](env_id, seed=0)
+    rollout = agent.config.rollout_length
+    agent.learn(rollout)  # warm-up: first allocations, lazy imports
+    stats: list[dict[str, float]] = []
+    start = time.perf_counter()
+    agent.learn(rollout * (updates + 1), callback=lambda _, s: stats.append(dict(s)))
+    elapsed = time.perf_counter() - start
+    agent.close()
+    rollout_s = float(np.mean([s["rollout_seconds"] for s in stats]))
+    update_s = float(np.mean([s["update_seconds"] for s in stats]))
+    return {
+        "benchmark": "rl_throughput",
+        "measurement": "throughput",
+        "algo": algo,
+        "env": env_id,
+        "num_envs": 1,
+        "rollout_length": rollout,
+        "epochs": agent.config.epochs,
+        "minibatch_size": agent.config.minibatch_size,
+        "timed_updates": updates,
+        "steps_per_second": round(rollout * updates / elapsed, 1),
+        "rollout_seconds_per_update": round(rollout_s, 4),
+        "update_seconds_per_update": round(update_s, 4),
+        "rollout_share": round(rollout_s / (rollout_s + update_s), 3),
+        "rollout_us_per_step": round(1e6 * rollout_s / rollout, 1),
+        "update_ms_per_minibatch": round(
+            1e3 * update_s / (agent.config.epochs * rollout / agent.config.minibatch_size), 3
+        ),
+    }
+
+
+def startup(env_id: str) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "seqpgm",
+                "rl",
+                "train",
+                "--env",
+                env_id,
+                "--steps",
+                "1",
+                "--out",
+                f"{tmp}/run",
+                "--no-progress",
+            ],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        train_s = time.perf_counter() - start
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import seqpgm.cli"], check=True)
+    import_s = time.perf_counter() - start
+    return {
+        "benchmark": "rl_throughput",
+        "measurement": "startup",
+        "env": env_id,
+        "train_steps_1_seconds": round(train_s, 3),
+        "import_cli_seconds": round(import_s, 3),
+        "ok": proc.returncode == 0,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--updates", type=int, default=3)
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    args = parser.parse_args(argv)
+    raw = raw_env_steps_per_second(args.env)
+    rows = [throughput(algo, args.env, args.updates) for algo in ("ppo", "sa")]
+    ppo, sa = rows
+    for row in rows:
+        row["raw_env_steps_per_second"] = round(raw, 1)
+        print(json.dumps(row), flush=True)
+    print(
+        json.dumps(
+            {
+                "benchmark": "rl_throughput",
+                "measurement": "ratio",
+                "sa_over_ppo": round(sa["steps_per_second"] / ppo["steps_per_second"], 3),
+                "target_ppo_steps_per_second": 1500,
+                "target_sa_over_ppo": 0.8,
+                "meets_ppo_target": ppo["steps_per_second"] >= 1500,
+                "meets_sa_target": sa["steps_per_second"] >= 0.8 * ppo["steps_per_second"],
+            }
+        ),
+        flush=True,
+    )
+    print(json.dumps(startup(args.env)), flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

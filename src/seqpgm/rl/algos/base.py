@@ -1,0 +1,497 @@
+"""The shared on-policy loop: rollout collection, bootstrapping, minibatches, checkpoints.
+
+An algorithm subclasses :class:`OnPolicyAlgorithm` and supplies its networks
+(:meth:`_build`), what it stores per step (:meth:`_rollout_fields`, :meth:`_act`), the values
+that bootstrap truncated episodes and rollout ends (:meth:`_state_value`), and its update
+(:meth:`_update`). Everything else — vector environments, observation normalisation, episode
+bookkeeping, RNG handling, saving and resuming — lives here once.
+
+Determinism: network initialisation uses ``torch.manual_seed(seed)``; every later random draw
+(actions, skills, minibatch order) comes from one ``torch.Generator`` that is part of the
+checkpoint, as are the environments' full states, so a resumed run continues bit-identically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.rl.normalize import RunningNormalizer
+
+__all__ = ["OnPolicyAlgorithm", "OnPolicyConfig", "RolloutLogger"]
+
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass
+class OnPolicyConfig:
+    """Hyper-parameters shared by the PPO-style algorithms (DAC's settings, thesis §3.5)."""
+
+    learning_rate: float = 3e-4
+    adam_eps: float = 1e-5
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    max_grad_norm: float = 0.5
+    rollout_length: int = 2048
+    epochs: int = 10
+    minibatch_size: int = 64
+    clip_range: float = 0.2
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0
+    obs_clip: float = 10.0
+    hidden: tuple[int, ...] = (64, 64)
+    num_threads: int = 1
+
+    def validate(self) -> None:
+        """Raise ConfigError for values outside their valid range."""
+        positive = ["learning_rate", "adam_eps", "max_grad_norm", "clip_range", "obs_clip"]
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not np.isfinite(value) or value <= 0:
+                raise ConfigError(f"{name} must be a positive number, got {value!r}")
+        for name in ["gamma", "gae_lambda"]:
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not 0 <= value <= 1:
+                raise ConfigError(f"{name} must be in [0, 1], got {value!r}")
+        for name in ["rollout_length", "epochs", "minibatch_size", "num_threads"]:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+        for name in ["value_coef", "entropy_coef"]:
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not np.isfinite(value) or value < 0:
+                raise ConfigError(f"{name} must be a number ≥ 0, got {value!r}")
+        if not self.hidden or any(not isinstance(w, int) or w < 1 for w in self.hidden):
+            raise ConfigError(f"hidden must be positive layer widths, got {self.hidden!r}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], where: str = "config") -> OnPolicyConfig:
+        """Build from a mapping; unknown keys are an error that lists the valid ones."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - fields)
+        if unknown:
+            raise ConfigError(
+                f"{where}: unknown key(s) {', '.join(unknown)} for {cls.__name__}; valid keys: "
+                f"{', '.join(sorted(fields))}"
+            )
+        values = dict(values)
+        if "hidden" in values:
+            values["hidden"] = tuple(values["hidden"])
+        config = cls(**values)
+        config.validate()
+        return config
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (lists for tuples), for JSON and checkpoints."""
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
+
+
+class RolloutLogger(Protocol):
+    """Receives what a training run reports; :mod:`seqpgm.rl.train` writes it to files."""
+
+    def episode(self, step: int, env_index: int, episode_return: float, length: int) -> None: ...
+
+    def update(self, step: int, stats: dict[str, float]) -> None: ...
+
+    def skills(self, env_index: NDArray, episode: NDArray, t: NDArray, skill: NDArray) -> None: ...
+
+
+Callback = Callable[["OnPolicyAlgorithm", dict[str, float]], bool | None]
+
+
+class OnPolicyAlgorithm:
+    """Base class of PPO, SkillAction and the option baselines.
+
+    Parameters
+    ----------
+    env : str
+        A gymnasium id with a Box action space or ``dmc:domain/task``.
+    seed : int
+        Seeds the networks, the sampling generator and the environments (sub-env i: seed + i).
+    num_envs : int
+        Parallel environments (async when > 1); each collects ``rollout_length`` steps per
+        update.
+    **hparams
+        Fields of the algorithm's config class (e.g. :class:`OnPolicyConfig`).
+    """
+
+    config_class: ClassVar[type[OnPolicyConfig]] = OnPolicyConfig
+    algo_name: ClassVar[str] = "base"
+
+    def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
+        from seqpgm.rl.envs import make_env
+
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise InputError(f"seed must be a non-negative integer, got {seed!r}")
+        self.config = self.config_class.from_dict(hparams, where=f"{self.algo_name} config")
+        torch.set_num_threads(self.config.num_threads)
+        self.env_id = env
+        self.seed = int(seed)
+        self.num_envs = num_envs
+        self.envs = make_env(env, self.seed, num_envs)
+        self.obs_dim = int(np.prod(self.envs.single_observation_space.shape))
+        self.action_dim = int(np.prod(self.envs.single_action_space.shape))
+        torch.manual_seed(self.seed)
+        self.net = self._build()
+        # fused: one kernel for all parameters instead of ~10 small ops per tensor
+        self.optimizer = torch.optim.Adam(
+            self.net.parameters(),
+            lr=self.config.learning_rate,
+            eps=self.config.adam_eps,
+            fused=True,
+        )
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.normalizer = RunningNormalizer((self.obs_dim,), clip=self.config.obs_clip)
+        self.num_timesteps = 0
+        self.num_updates = 0
+        self._obs: NDArray[np.float64] | None = None
+        self._episode_start = np.ones(num_envs, dtype=bool)
+        self._episode_return = np.zeros(num_envs)
+        self._episode_length = np.zeros(num_envs, dtype=np.int64)
+        self._episodes_done = np.zeros(num_envs, dtype=np.int64)
+        self.recent_returns: list[float] = []
+        self._logger: RolloutLogger | None = None
+
+    # -- hooks for subclasses -------------------------------------------------------------------
+    def _build(self) -> torch.nn.Module:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+        """Per-step tensors the algorithm stores: name → (shape per env, dtype)."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def _act(self, obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Sample actions for normalised observations (N, obs_dim); return them and the
+        per-step fields to store."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
+        """Fill in the fields that need no sampling (log-probabilities, values) for the whole
+        rollout in one batched pass, rather than at every step; the parameters do not change
+        during a rollout, so the values are the same."""
+
+    def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
+        """Value of states reached by the given envs, continuing their current episode (used
+        for truncated episodes and at the end of a rollout)."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """One PPO-style update on a full rollout (tensors (T, N, …)); returns statistics."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def _on_episode_start(self, env_index: NDArray[np.int64]) -> None:
+        """Reset per-episode agent state (e.g. the previous skill) of these envs."""
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        pass
+
+    # -- acting ---------------------------------------------------------------------------------
+    def _normalized(self, obs: NDArray[np.float64], update: bool) -> torch.Tensor:
+        flat = np.asarray(obs, dtype=np.float64).reshape(obs.shape[0], -1)
+        if update:
+            self.normalizer.update(flat)
+        return torch.from_numpy(self.normalizer.normalize(flat))
+
+    def _step_noise(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """This step's pre-drawn uniform (N,) and standard normal (N, action_dim) numbers."""
+        t = self._noise_index
+        self._noise_index += 1
+        return self._uniforms[t], self._noises[t]
+
+    def _draw_rollout_noise(self, length: int) -> None:
+        # one draw per rollout from the generator instead of two per step
+        self._uniforms = torch.rand((length, self.num_envs), generator=self.generator)
+        self._noises = torch.randn(
+            (length, self.num_envs, self.action_dim), generator=self.generator
+        )
+        self._noise_index = 0
+
+    def _normal_sample(self, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+        noise = torch.randn(mean.shape, generator=self.generator, dtype=mean.dtype)
+        return mean + std * noise
+
+    def _categorical_sample(self, logits: torch.Tensor) -> torch.Tensor:
+        return torch.multinomial(logits.softmax(-1), 1, generator=self.generator).squeeze(-1)
+
+    def _minibatches(self, size: int) -> Iterator[torch.Tensor]:
+        order = torch.randperm(size, generator=self.generator)
+        step = self.config.minibatch_size
+        for start in range(0, size, step):
+            yield order[start : start + step]
+
+    # -- the loop -------------------------------------------------------------------------------
+    def learn(
+        self,
+        total_steps: int,
+        callback: Callback | None = None,
+        logger: RolloutLogger | None = None,
+    ) -> OnPolicyAlgorithm:
+        """Train until ``num_timesteps`` reaches ``total_steps`` (environment steps, all envs).
+
+        The last rollout is shortened so that exactly ``total_steps`` steps are taken (when
+        ``num_envs`` divides it). ``callback(agent, stats)`` runs after every update and may
+        return False to stop.
+        """
+        if isinstance(total_steps, bool) or not isinstance(total_steps, int) or total_steps <= 0:
+            raise InputError(f"total_steps must be a positive integer, got {total_steps!r}")
+        if self._obs is None:
+            self._obs, _ = self.envs.reset(seed=self.seed)
+        self._logger = logger
+        while self.num_timesteps < total_steps:
+            remaining = -(-(total_steps - self.num_timesteps) // self.num_envs)
+            started = time.perf_counter()
+            batch = self._collect(min(self.config.rollout_length, remaining), logger)
+            collected = time.perf_counter()
+            stats = self._update(batch)
+            self.num_updates += 1
+            elapsed = time.perf_counter() - started
+            steps = batch["reward"].numel()
+            stats.update(
+                rollout_steps=steps,
+                steps_per_second=steps / elapsed,
+                rollout_seconds=collected - started,
+                update_seconds=time.perf_counter() - collected,
+            )
+            if logger is not None:
+                logger.update(self.num_timesteps, stats)
+            if callback is not None and callback(self, stats) is False:
+                break
+        return self
+
+    def _collect(self, length: int, logger: RolloutLogger | None) -> dict[str, torch.Tensor]:
+        n = self.num_envs
+        fields = self._rollout_fields()
+        store = {
+            name: torch.zeros((length, n, *shape), dtype=dtype)
+            for name, (shape, dtype) in fields.items()
+        }
+        rewards = torch.zeros((length, n))
+        dones = torch.zeros((length, n))
+        low = self.envs.single_action_space.low
+        high = self.envs.single_action_space.high
+        assert self._obs is not None
+        obs_raw = self._obs
+        self._draw_rollout_noise(length)
+        for t in range(length):
+            starting = np.flatnonzero(self._episode_start)
+            if starting.size:
+                self._on_episode_start(starting)
+            obs = self._normalized(obs_raw, update=True)
+            with torch.no_grad():
+                action, step_fields = self._act(obs)
+            for name, value in step_fields.items():
+                store[name][t] = value
+            env_action = np.clip(action.numpy().astype(np.float64), low, high)
+            obs_raw, reward, terminated, truncated, infos = self.envs.step(env_action)
+            reward = np.asarray(reward, dtype=np.float64)
+            done = np.logical_or(terminated, truncated)
+            self._track_episodes(reward, done, logger, self.num_timesteps + (t + 1) * n)
+            rewards[t] = torch.from_numpy(reward.astype(np.float32))
+            # A time-limit end is not an end of the task: bootstrap it from the value of the
+            # final observation, which SAME_STEP autoreset delivers in infos["final_obs"].
+            cut = np.flatnonzero(np.logical_and(truncated, np.logical_not(terminated)))
+            if cut.size:
+                final = np.stack([infos["final_obs"][i] for i in cut])
+                with torch.no_grad():
+                    bootstrap = self._state_value(self._normalized(final, update=False), cut)
+                rewards[t, cut] += self.config.gamma * bootstrap
+            dones[t] = torch.from_numpy(done.astype(np.float32))
+            self._episode_start = done
+        self._obs = obs_raw
+        self.num_timesteps += length * n
+        with torch.no_grad():
+            last_values = self._state_value(self._normalized(obs_raw, update=False), np.arange(n))
+            self._complete_rollout(store)
+        store["reward"] = rewards
+        store["done"] = dones
+        store["last_value"] = last_values
+        # envs whose episode ends at the last step restart: their bootstrap is masked by done
+        return store
+
+    def _track_episodes(
+        self,
+        reward: NDArray[np.float64],
+        done: NDArray[np.bool_],
+        logger: RolloutLogger | None,
+        step: int,
+    ) -> None:
+        self._episode_return += reward
+        self._episode_length += 1
+        for i in np.flatnonzero(done):
+            ret, length = float(self._episode_return[i]), int(self._episode_length[i])
+            self.recent_returns = [*self.recent_returns, ret][-20:]
+            if logger is not None:
+                logger.episode(step, int(i), ret, length)
+            self._episodes_done[i] += 1
+        self._episode_return[done] = 0.0
+        self._episode_length[done] = 0
+
+    def _clip_and_step(self, loss: torch.Tensor) -> float:
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        norm = torch.nn.utils.clip_grad_norm_(
+            self.net.parameters(), self.config.max_grad_norm, foreach=True
+        )
+        self.optimizer.step()
+        return float(norm)
+
+    # -- prediction -----------------------------------------------------------------------------
+    def predict(
+        self,
+        obs: NDArray[np.floating],
+        state: Any = None,
+        episode_start: NDArray[np.bool_] | None = None,
+        deterministic: bool = False,
+    ) -> tuple[NDArray[np.float64], Any]:
+        """Actions for raw observations (normalised with the frozen training statistics).
+
+        Parameters
+        ----------
+        obs : ndarray, shape (obs_dim,) or (B, obs_dim)
+        state : algorithm-specific recurrent state (the previous skill for SkillAction), or
+            None at an episode's first step.
+        episode_start : ndarray of bool, shape (B,), optional
+            Marks rows whose episode just began (their state is reset).
+        deterministic : bool
+            Take the mean action (and the most likely skill) instead of sampling.
+
+        Returns
+        -------
+        action : ndarray, shape (action_dim,) or (B, action_dim), clipped to the action bounds
+        state : the state to pass with the next observation
+        """
+        array = np.asarray(obs, dtype=np.float64)
+        single = array.ndim == 1
+        batch = array.reshape(1, -1) if single else array.reshape(array.shape[0], -1)
+        if batch.shape[1] != self.obs_dim:
+            raise InputError(
+                f"obs must have {self.obs_dim} values per row for {self.env_id}, got shape "
+                f"{array.shape}"
+            )
+        with torch.no_grad():
+            action, state = self._predict(
+                torch.from_numpy(self.normalizer.normalize(batch)),
+                state,
+                episode_start,
+                deterministic,
+            )
+        low = self.envs.single_action_space.low
+        high = self.envs.single_action_space.high
+        result = np.clip(action.numpy().astype(np.float64), low, high)
+        return (result[0] if single else result), state
+
+    def _predict(
+        self,
+        obs: torch.Tensor,
+        state: Any,
+        episode_start: NDArray[np.bool_] | None,
+        deterministic: bool,
+    ) -> tuple[torch.Tensor, Any]:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    # -- saving ---------------------------------------------------------------------------------
+    def checkpoint(self) -> dict[str, Any]:
+        """Everything needed to continue bit-identically; loads with ``weights_only=True``."""
+        from seqpgm.rl.envs import get_env_state
+
+        obs = None if self._obs is None else torch.from_numpy(np.asarray(self._obs).copy())
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "algo": self.algo_name,
+            "env_id": self.env_id,
+            "seed": self.seed,
+            "num_envs": self.num_envs,
+            "config": self.config.to_dict(),
+            "model": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "normalizer": self.normalizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "envs": get_env_state(self.envs) if self._obs is not None else None,
+            "obs": obs,
+            "num_timesteps": self.num_timesteps,
+            "num_updates": self.num_updates,
+            "episode_start": torch.from_numpy(self._episode_start.copy()),
+            "episode_return": torch.from_numpy(self._episode_return.copy()),
+            "episode_length": torch.from_numpy(self._episode_length.copy()),
+            "episodes_done": torch.from_numpy(self._episodes_done.copy()),
+            "recent_returns": list(self.recent_returns),
+            "extra": self._extra_state(),
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Load a :meth:`checkpoint` into this agent (same algorithm, env and sizes)."""
+        from seqpgm.rl.envs import set_env_state
+
+        self.net.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.normalizer.load_state_dict(state["normalizer"])
+        self.generator.set_state(state["generator"])
+        if state["envs"] is not None:
+            set_env_state(self.envs, state["envs"])
+            self._obs = state["obs"].numpy().copy()
+        self.num_timesteps = int(state["num_timesteps"])
+        self.num_updates = int(state["num_updates"])
+        self._episode_start = state["episode_start"].numpy().copy()
+        self._episode_return = state["episode_return"].numpy().copy()
+        self._episode_length = state["episode_length"].numpy().copy()
+        self._episodes_done = state["episodes_done"].numpy().copy()
+        self.recent_returns = [float(r) for r in state["recent_returns"]]
+        self._load_extra_state(state["extra"])
+
+    def save(self, path: str | Path) -> Path:
+        """Write :meth:`checkpoint` atomically to ``path``."""
+        from seqpgm._util.io import atomic_write
+
+        data = self.checkpoint()
+        return atomic_write(path, lambda tmp: torch.save(data, tmp))
+
+    @classmethod
+    def load(cls, path: str | Path) -> OnPolicyAlgorithm:
+        """Rebuild an agent from :meth:`save`'s file (its env is created anew and restored)."""
+        state = read_checkpoint(path)
+        if cls is not OnPolicyAlgorithm and state["algo"] != cls.algo_name:
+            raise DataError(
+                f"{path} holds a {state['algo']!r} agent, not {cls.algo_name!r}; load it with "
+                f"the matching class"
+            )
+        from seqpgm.rl.algos import ALGORITHMS
+
+        agent_cls = ALGORITHMS[state["algo"]]
+        agent = agent_cls(state["env_id"], state["seed"], state["num_envs"], **state["config"])
+        agent.restore(state)
+        return agent
+
+    def close(self) -> None:
+        """Close the environments."""
+        self.envs.close()
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load a checkpoint with ``weights_only=True``; a missing or corrupt file is a DataError."""
+    source = Path(path)
+    if not source.is_file():
+        raise DataError(f"checkpoint {source} does not exist")
+    try:
+        state = torch.load(source, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a damaged file
+        reason = (str(exc).strip().splitlines() or [""])[0][:200]
+        raise DataError(
+            f"checkpoint {source} cannot be read ({type(exc).__name__}: {reason})"
+        ) from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise DataError(f"{source} is not a seqpgm agent checkpoint (format {CHECKPOINT_FORMAT})")
+    return state

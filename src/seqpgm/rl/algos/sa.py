@@ -1,0 +1,246 @@
+"""The Skill-Action agent (thesis §2.3, Algorithm 1, §3.5), trained with PPO.
+
+Per step (Algorithm 1): ô_{t−1} = W_Sᵀ o_{t−1} (the learned start context at an episode's first
+step); o_t ~ P(o_t | s_t, ô_{t−1}); a_t ~ P(a_t | s_t, ô_t); store Q_O[s_t, ô_t] and the skill
+value upon arrival V[s_t, ô_{t−1}] = Σ_o P(o | s_t, ô_{t−1}) Q_O[s_t, o] (eq. 2.28).
+
+Advantages (Algorithm 1), both by GAE:
+
+* skill:  δ^O_t = r_t + γ V[s_{t+1}, ô_t] − V[s_t, ô_{t−1}]  (V stored at t + 1 is exactly
+  V[s_{t+1}, ô_t]);
+* action: δ^A_t = r_t + γ Q_O[s_{t+1}, ô_{t+1}] − Q_O[s_t, ô_t].
+
+Where the next skill is not sampled (a truncated episode's final state, the rollout's end) both
+streams bootstrap from V[s, ô_t] = E_{o'}[Q_O[s, o']], the unbiased expectation of the missing
+Q_O term. The update applies PPO-clip to both policies with the *stored* o_t and o_{t−1}, and
+regresses Q_O on the action returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from seqpgm.errors import ConfigError
+from seqpgm.rl.algos.base import OnPolicyAlgorithm, OnPolicyConfig
+from seqpgm.rl.losses import gae, normalize_advantages, ppo_clip_loss
+from seqpgm.rl.nets import (
+    SkillActionNet,
+    gaussian_entropy,
+    gaussian_log_prob,
+    skill_action_sampler,
+)
+
+__all__ = ["SkillAction", "SkillActionConfig"]
+
+
+@dataclass
+class SkillActionConfig(OnPolicyConfig):
+    """SA hyper-parameters: the PPO ones plus the skill architecture (thesis defaults).
+
+    ``skill_entropy_coef = 0.01`` is the author's code's variant (the thesis states none).
+    """
+
+    num_skills: int = 4
+    embed_dim: int = 40
+    num_heads: int = 1
+    skill_entropy_coef: float = 0.0
+
+    def validate(self) -> None:
+        super().validate()
+        for name in ["num_skills", "embed_dim", "num_heads"]:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+        if self.embed_dim % self.num_heads:
+            raise ConfigError(
+                f"embed_dim ({self.embed_dim}) must be divisible by num_heads ({self.num_heads})"
+            )
+        if not np.isfinite(self.skill_entropy_coef) or self.skill_entropy_coef < 0:
+            raise ConfigError(f"skill_entropy_coef must be ≥ 0, got {self.skill_entropy_coef!r}")
+
+
+class SkillAction(OnPolicyAlgorithm):
+    """Skill-Action: skills as rows of W_S, an attention skill policy, one action decoder.
+
+    ``SkillAction("HalfCheetah-v5", seed=0).learn(1_000_000)``; ``predict(obs, state)``
+    returns the action and the skill to pass back as ``state`` with the next observation.
+    """
+
+    config_class: ClassVar[type[OnPolicyConfig]] = SkillActionConfig
+    algo_name: ClassVar[str] = "sa"
+    config: SkillActionConfig
+    net: SkillActionNet
+
+    def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
+        super().__init__(env, seed, num_envs, **hparams)
+        self.start_index = self.config.num_skills
+        self._prev_skill = torch.full((num_envs,), self.start_index, dtype=torch.long)
+        self._skill_t = np.zeros(num_envs, dtype=np.int64)
+
+    def _build(self) -> SkillActionNet:
+        c = self.config
+        return SkillActionNet(
+            self.obs_dim, self.action_dim, c.num_skills, c.embed_dim, c.num_heads, tuple(c.hidden)
+        )
+
+    def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+        return {
+            "obs": ((self.obs_dim,), torch.float32),
+            "prev_skill": ((), torch.long),
+            "skill": ((), torch.long),
+            "action": ((self.action_dim,), torch.float32),
+        }
+
+    def _on_episode_start(self, env_index: NDArray[np.int64]) -> None:
+        self._prev_skill[torch.from_numpy(env_index)] = self.start_index
+        self._skill_t[env_index] = 0
+
+    def _act(self, obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        prev = self._prev_skill
+        uniform, noise = self._step_noise()
+        skill, action = self._sampler(obs, prev, uniform, noise)
+        fields = {"obs": obs, "prev_skill": prev, "skill": skill, "action": action}
+        if self._logger is not None:
+            self._logger.skills(
+                np.arange(obs.shape[0]),
+                self._episodes_done.copy(),
+                self._skill_t.copy(),
+                skill.numpy(),
+            )
+        self._skill_t += 1
+        self._prev_skill = skill
+        return action, fields
+
+    def _draw_rollout_noise(self, length: int) -> None:
+        super()._draw_rollout_noise(length)
+        self._sampler = skill_action_sampler(self.net)  # parameters are fixed for the rollout
+
+    def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
+        steps_envs = store["skill"].shape
+        obs = store["obs"].reshape(-1, self.obs_dim)
+        skill = store["skill"].reshape(-1)
+        log_probs = self.net.skill_logits_of(obs, store["prev_skill"].reshape(-1)).log_softmax(-1)
+        mean, std = self.net.action_of(obs, skill)
+        q_all = self.net.q_all(obs)
+        rows = torch.arange(skill.numel())
+        fields = {
+            "skill_log_prob": log_probs[rows, skill],
+            "action_log_prob": gaussian_log_prob(
+                store["action"].reshape(-1, self.action_dim), mean, std
+            ),
+            "arrival_value": (log_probs.exp() * q_all).sum(-1),  # eq. 2.28
+            "q_value": q_all[rows, skill],
+        }
+        for name, value in fields.items():
+            store[name] = value.reshape(steps_envs)
+
+    def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
+        # V[s, ô_t]: the next skill would be drawn given the skill just used
+        return self.net.arrival_value(obs, self._prev_skill[torch.from_numpy(env_index)])
+
+    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        c = self.config
+        # one GAE pass for both streams: skill values V[s_t, ô_{t−1}], action values Q_O[s_t, ô_t]
+        values = torch.stack([batch["arrival_value"], batch["q_value"]], dim=-1)
+        last = batch["last_value"][:, None].expand(-1, 2)
+        advantages, returns = gae(
+            batch["reward"], values, batch["done"], last, c.gamma, c.gae_lambda
+        )
+        skill_adv, action_adv = advantages[..., 0], advantages[..., 1]
+        action_returns = returns[..., 1]
+        size = skill_adv.numel()
+        flat = {k: v.reshape(size, *v.shape[2:]) for k, v in batch.items() if k != "last_value"}
+        skill_adv = normalize_advantages(skill_adv.reshape(size))
+        action_adv = normalize_advantages(action_adv.reshape(size))
+        action_returns = action_returns.reshape(size)
+        keys = (
+            "skill_policy_loss",
+            "action_policy_loss",
+            "value_loss",
+            "skill_entropy",
+            "entropy",
+            "approx_kl",
+            "skill_approx_kl",
+            "clip_fraction",
+        )
+        totals = dict.fromkeys(keys, 0.0)
+        count = 0
+        for _ in range(c.epochs):
+            for index in self._minibatches(size):
+                obs, skill = flat["obs"][index], flat["skill"][index]
+                logits = self.net.skill_logits_of(obs, flat["prev_skill"][index])
+                log_probs = logits.log_softmax(-1)
+                skill_log_prob = log_probs.gather(1, skill[:, None]).squeeze(1)
+                skill_loss, skill_kl, _ = ppo_clip_loss(
+                    skill_log_prob, flat["skill_log_prob"][index], skill_adv[index], c.clip_range
+                )
+                mean, std, q = self.net.action_and_q(obs, skill)
+                action_log_prob = gaussian_log_prob(flat["action"][index], mean, std)
+                action_loss, kl, clipped = ppo_clip_loss(
+                    action_log_prob,
+                    flat["action_log_prob"][index],
+                    action_adv[index],
+                    c.clip_range,
+                )
+                value_loss = (q - action_returns[index]).pow(2).mean()
+                skill_entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+                entropy = gaussian_entropy(std).mean()
+                loss = (
+                    skill_loss
+                    + action_loss
+                    + c.value_coef * value_loss
+                    - c.skill_entropy_coef * skill_entropy
+                    - c.entropy_coef * entropy
+                )
+                self._clip_and_step(loss)
+                values = (
+                    skill_loss,
+                    action_loss,
+                    value_loss,
+                    skill_entropy,
+                    entropy,
+                    kl,
+                    skill_kl,
+                    clipped,
+                )
+                for key, value in zip(keys, values, strict=True):
+                    totals[key] += float(value.detach())
+                count += 1
+        stats = {key: value / count for key, value in totals.items()}
+        stats["policy_loss"] = stats["action_policy_loss"]
+        return stats
+
+    def _predict(
+        self,
+        obs: torch.Tensor,
+        state: Any,
+        episode_start: NDArray[np.bool_] | None,
+        deterministic: bool,
+    ) -> tuple[torch.Tensor, Any]:
+        batch = obs.shape[0]
+        if state is None:
+            prev = torch.full((batch,), self.start_index, dtype=torch.long)
+        else:
+            prev = torch.as_tensor(np.asarray(state), dtype=torch.long).reshape(batch).clone()
+        if episode_start is not None:
+            prev[torch.as_tensor(np.asarray(episode_start, dtype=bool))] = self.start_index
+        logits = self.net.skill_logits_of(obs, prev)
+        skill = logits.argmax(-1) if deterministic else self._categorical_sample(logits)
+        mean, std = self.net.action_of(obs, skill)
+        action = mean if deterministic else self._normal_sample(mean, std)
+        return action, skill.numpy()
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {
+            "prev_skill": self._prev_skill.clone(),
+            "skill_t": torch.from_numpy(self._skill_t.copy()),
+        }
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        self._prev_skill = state["prev_skill"].clone()
+        self._skill_t = state["skill_t"].numpy().copy()

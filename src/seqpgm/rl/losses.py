@@ -1,0 +1,95 @@
+"""Pure loss and advantage functions shared by every on-policy algorithm."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["gae", "normalize_advantages", "ppo_clip_loss"]
+
+
+def gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    dones: torch.Tensor,
+    last_values: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimation over a rollout (Schulman et al. 2016).
+
+    ``δ_t = r_t + γ (1 − d_t) V_{t+1} − V_t`` and ``A_t = δ_t + γ λ (1 − d_t) A_{t+1}``.
+
+    Parameters
+    ----------
+    rewards, dones : Tensor, shape (T, N)
+        Reward after step t, and 1.0 where the episode ended at step t (terminated, or
+        truncated with the bootstrap already added to the reward).
+    values : Tensor, shape (T, N) or (T, N, K)
+        Value estimates of step t; K value streams (e.g. SA's skill and action values) share
+        one pass.
+    last_values : Tensor, shape (N,) or (N, K)
+        Values of the state after the last step (used where that step did not end an episode).
+    gamma, lam : float
+        Discount γ and GAE λ.
+
+    Returns
+    -------
+    advantages, returns : Tensor, the shape of ``values``
+        ``returns = advantages + values``, the critic's regression target.
+    """
+    extra = values.dim() - rewards.dim()
+    shape = rewards.shape + (1,) * extra
+    not_done = (1.0 - dones.double()).reshape(shape).numpy()
+    v = values.double().numpy()
+    next_values = np.concatenate([v[1:], last_values.double().numpy()[None]], axis=0)
+    # everything but the recursion is vectorised; the loop does one multiply-add per step
+    deltas = rewards.double().reshape(shape).numpy() + gamma * not_done * next_values - v
+    decay = gamma * lam * not_done
+    advantages = np.empty_like(deltas)
+    running = np.zeros_like(deltas[0])
+    for t in range(deltas.shape[0] - 1, -1, -1):
+        running = deltas[t] + decay[t] * running
+        advantages[t] = running
+    adv = torch.from_numpy(advantages).to(values.dtype)
+    return adv, adv + values
+
+
+def normalize_advantages(advantages: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """Zero mean, unit standard deviation over the whole batch (as DAC's PPO does).
+
+    A batch of one sample (a run's last, shortened rollout can be that small) has no spread:
+    it is only centred.
+    """
+    centred = advantages - advantages.mean()
+    if advantages.numel() < 2:
+        return centred
+    return centred / (advantages.std() + eps)
+
+
+def ppo_clip_loss(
+    log_prob: torch.Tensor,
+    old_log_prob: torch.Tensor,
+    advantages: torch.Tensor,
+    clip: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """PPO's clipped surrogate objective, as a loss to minimise (Schulman et al. 2017).
+
+    Returns
+    -------
+    loss : Tensor, scalar
+        ``−mean(min(r·A, clip(r, 1 − ε, 1 + ε)·A))`` with ``r = exp(log_prob − old_log_prob)``.
+    approx_kl : Tensor, scalar
+        ``mean((r − 1) − log r)``, a low-variance estimate of KL(old ‖ new).
+    clip_fraction : Tensor, scalar
+        Share of samples whose ratio was clipped.
+    """
+    log_ratio = log_prob - old_log_prob
+    ratio = log_ratio.exp()
+    unclipped = ratio * advantages
+    clipped = ratio.clamp(1.0 - clip, 1.0 + clip) * advantages
+    loss = -torch.minimum(unclipped, clipped).mean()
+    with torch.no_grad():
+        approx_kl = ((ratio - 1.0) - log_ratio).mean()
+        clip_fraction = ((ratio - 1.0).abs() > clip).float().mean()
+    return loss, approx_kl, clip_fraction

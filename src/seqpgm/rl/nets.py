@@ -1,0 +1,290 @@
+"""Networks of the on-policy agents: MLPs, Gaussian heads, and the Skill-Action networks.
+
+Equations are numbered as in the thesis (§2.3.3).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = [
+    "MLP",
+    "ActorCritic",
+    "GaussianHead",
+    "SkillActionNet",
+    "SkillAttention",
+    "layer_init",
+    "skill_action_sampler",
+]
+
+
+def layer_init(layer: nn.Linear, scale: float = 1.0) -> nn.Linear:
+    """Orthogonal weights with gain ``scale`` and zero bias (the DAC / DeepRL initialisation)."""
+    nn.init.orthogonal_(layer.weight, gain=scale)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class MLP(nn.Sequential):
+    """Fully connected layers with an activation after each, e.g. 64-64 tanh."""
+
+    def __init__(self, in_dim: int, hidden: tuple[int, ...], activation: type[nn.Module]) -> None:
+        layers: list[nn.Module] = []
+        for width in hidden:
+            layers += [layer_init(nn.Linear(in_dim, width)), activation()]
+            in_dim = width
+        super().__init__(*layers)
+        self.out_dim = in_dim
+
+
+class GaussianHead(nn.Module):
+    """Diagonal Gaussian: mean ``tanh(Linear(h))``, state-independent std ``softplus(p)``.
+
+    DAC's PPO parameterisation; the std starts at softplus(0) ≈ 0.69.
+    """
+
+    def __init__(self, in_dim: int, action_dim: int) -> None:
+        super().__init__()
+        self.mean = layer_init(nn.Linear(in_dim, action_dim), 1e-3)
+        self.std_param = nn.Parameter(torch.zeros(action_dim))
+
+    def forward(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean = torch.tanh(self.mean(hidden))
+        return mean, nn.functional.softplus(self.std_param).expand_as(mean)
+
+
+def gaussian_log_prob(action: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Log density of a diagonal Gaussian, summed over action dimensions; shape (B,)."""
+    var = std * std
+    return (-((action - mean) ** 2) / (2 * var) - std.log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def gaussian_entropy(std: torch.Tensor) -> torch.Tensor:
+    """Entropy of a diagonal Gaussian, summed over action dimensions; shape (B,)."""
+    return (0.5 + 0.5 * math.log(2 * math.pi) + std.log()).sum(-1)
+
+
+class ActorCritic(nn.Module):
+    """PPO's separate actor and critic, 64-64 tanh each (the DAC settings)."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (64, 64)) -> None:
+        super().__init__()
+        self.actor_body = MLP(obs_dim, hidden, nn.Tanh)
+        self.actor_head = GaussianHead(self.actor_body.out_dim, action_dim)
+        self.critic_body = MLP(obs_dim, hidden, nn.Tanh)
+        self.critic_head = layer_init(nn.Linear(self.critic_body.out_dim, 1), 1e-3)
+
+    def policy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std of π(a | s), each (B, action_dim)."""
+        return self.actor_head(self.actor_body(obs))
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """V(s), shape (B,)."""
+        return self.critic_head(self.critic_body(obs)).squeeze(-1)
+
+
+class SkillAttention(nn.Module):
+    """Multi-head attention of one query over the skill context matrix (eq. 2.33-2.34).
+
+    ``MHA(q, W_S, W_S) = Concat[head_1 … head_h] W^H`` with
+    ``head_i = softmax((q W_i^q)(W_S W_i^K)ᵀ / √d) (W_S W_i^V)``. The key and value projections
+    share one Linear (the same maps, fused), and the products are plain matrix multiplications:
+    with a query of length one, ``nn.MultiheadAttention``'s bookkeeping (or einsum) would cost
+    more than the arithmetic at every environment step.
+    """
+
+    def __init__(self, embed_dim: int, num_heads: int = 1) -> None:
+        super().__init__()
+        if embed_dim % num_heads:
+            raise ValueError("embed_dim must be divisible by num_heads")
+        self.embed_dim = embed_dim
+        self.num_heads = num_heads
+        self.head_dim = embed_dim // num_heads
+        self.scale = 1.0 / math.sqrt(self.head_dim)
+        self.query = nn.Linear(embed_dim, embed_dim)
+        self.key_value = nn.Linear(embed_dim, 2 * embed_dim)
+        self.out = nn.Linear(embed_dim, embed_dim)
+
+    def forward(self, query: torch.Tensor, skills: torch.Tensor) -> torch.Tensor:
+        """query (B, E), skills (M, E) → attended output (B, E)."""
+        q = self.query(query)
+        k, v = self.key_value(skills).split(self.embed_dim, dim=-1)
+        if self.num_heads == 1:
+            return self.out(((q @ k.T) * self.scale).softmax(-1) @ v)
+        batch, m, h, d = q.shape[0], k.shape[0], self.num_heads, self.head_dim
+        qh = q.view(batch, h, d).transpose(0, 1)  # (h, B, d)
+        kh = k.view(m, h, d).permute(1, 2, 0)  # (h, d, M)
+        vh = v.view(m, h, d).transpose(0, 1)  # (h, M, d)
+        attended = ((qh @ kh) * self.scale).softmax(-1) @ vh  # (h, B, d)
+        return self.out(attended.transpose(0, 1).reshape(batch, self.embed_dim))
+
+
+class SkillActionNet(nn.Module):
+    """The Skill-Action networks of thesis §2.3.3 and §3.5.
+
+    * ``skills`` W_S (M × E): row o is the skill context vector ô = W_Sᵀ o.
+    * ``start`` (E,): a learned context used as ô_{t−1} at an episode's first step (index M).
+    * Skill policy P(o_t | s_t, ô_{t−1}) (eq. 2.35-2.37): ``Linear(concat[s_t, ô_{t−1}])`` → MHA
+      over W_S → LayerNorm → FFN E-64-64 ReLU → Linear(M) logits.
+    * Action decoder P(a_t | s_t, ô_t) (eq. 2.38-2.39): FFN(concat[s_t, ô_t]) 64-64 ReLU →
+      Gaussian with tanh mean and state-independent softplus std.
+    * One critic Q_O[s_t, ô_t] (eq. 2.40): FFN 64-64 ReLU → 1.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        num_skills: int = 4,
+        embed_dim: int = 40,
+        num_heads: int = 1,
+        hidden: tuple[int, ...] = (64, 64),
+    ) -> None:
+        super().__init__()
+        self.num_skills = num_skills
+        # Rows 0 … M−1 are W_S, row M the episode-start context: one tensor, so that looking up
+        # ô_{t−1} needs no concatenation at every step.
+        contexts = torch.randn(num_skills + 1, embed_dim) / math.sqrt(embed_dim)
+        contexts[num_skills] = 0.0
+        self.contexts = nn.Parameter(contexts)
+        self.query = layer_init(nn.Linear(obs_dim + embed_dim, embed_dim))
+        self.attention = SkillAttention(embed_dim, num_heads)
+        self.norm = nn.LayerNorm(embed_dim)
+        self.skill_body = MLP(embed_dim, hidden, nn.ReLU)
+        self.skill_logits = layer_init(nn.Linear(self.skill_body.out_dim, num_skills), 1e-3)
+        self.action_body = MLP(obs_dim + embed_dim, hidden, nn.ReLU)
+        self.action_head = GaussianHead(self.action_body.out_dim, action_dim)
+        self.critic_body = MLP(obs_dim + embed_dim, hidden, nn.ReLU)
+        self.critic_head = layer_init(nn.Linear(self.critic_body.out_dim, 1), 1e-3)
+
+    @property
+    def skills(self) -> torch.Tensor:
+        """W_S, shape (M, E) (a view of the parameter ``contexts``)."""
+        return self.contexts[: self.num_skills]
+
+    def skill_logits_of(self, obs: torch.Tensor, prev_skill: torch.Tensor) -> torch.Tensor:
+        """Logits of P(o_t | s_t, ô_{t−1}), shape (B, M); ``prev_skill`` in 0 … M (M = start)."""
+        prev_context = self.contexts[prev_skill]
+        query = self.query(torch.cat([obs, prev_context], dim=-1))  # eq. 2.35
+        density = self.norm(self.attention(query, self.skills))  # eq. 2.36
+        return self.skill_logits(self.skill_body(density))
+
+    def action_of(
+        self, obs: torch.Tensor, skill: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std of P(a_t | s_t, ô_t) for skill indices (B,)."""
+        return self.action_head(self.action_body(torch.cat([obs, self.contexts[skill]], dim=-1)))
+
+    def action_and_q(
+        self, obs: torch.Tensor, skill: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Mean and std of P(a_t | s_t, ô_t) and Q_O[s_t, ô_t] (B,), sharing the input."""
+        inputs = torch.cat([obs, self.contexts[skill]], dim=-1)
+        mean, std = self.action_head(self.action_body(inputs))
+        return mean, std, self.critic_head(self.critic_body(inputs)).squeeze(-1)
+
+    def q_of(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
+        """Q_O[s_t, ô_t] for skill indices (B,), shape (B,)."""
+        inputs = torch.cat([obs, self.contexts[skill]], -1)
+        return self.critic_head(self.critic_body(inputs)).squeeze(-1)
+
+    def q_all(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q_O[s_t, ô] for every skill, shape (B, M)."""
+        batch, m = obs.shape[0], self.num_skills
+        inputs = torch.cat(
+            [obs[:, None, :].expand(batch, m, -1), self.skills[None].expand(batch, m, -1)], -1
+        )
+        return self.critic_head(self.critic_body(inputs)).squeeze(-1)
+
+    def arrival_value(self, obs: torch.Tensor, prev_skill: torch.Tensor) -> torch.Tensor:
+        """V[s_t, ô_{t−1}] = Σ_o P(o | s_t, ô_{t−1}) Q_O[s_t, o] (eq. 2.28), shape (B,)."""
+        probs = self.skill_logits_of(obs, prev_skill).softmax(-1)
+        return (probs * self.q_all(obs)).sum(-1)
+
+
+def _layers(body: MLP) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    return [(m.weight, m.bias) for m in body if isinstance(m, nn.Linear)]
+
+
+def skill_action_sampler(
+    net: SkillActionNet,
+) -> Callable[
+    [torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]
+]:
+    """A fast acting step of :class:`SkillActionNet`, valid while its parameters are unchanged.
+
+    The same function as ``skill_logits_of`` then ``action_of``, with everything that does not
+    depend on the state computed once (the keys and values of W_S, the value projection folded
+    into the output projection, the std) and the rest in functional ops: acting runs once per
+    environment step, where nn.Module call overhead would cost more than the arithmetic.
+    Results agree with the module path up to floating-point rounding; the update recomputes
+    every log-probability with the module path.
+
+    Returns ``sample(obs, prev_skill, uniform, noise) -> (skill, action)``: the skill inverts
+    the categorical CDF at ``uniform`` (B,), the action is ``mean + std·noise``.
+    """
+    if net.attention.num_heads != 1 or any(
+        not isinstance(m, nn.ReLU | nn.Linear) for b in (net.skill_body, net.action_body) for m in b
+    ):
+        return _module_sampler(net)
+    att = net.attention
+    with torch.no_grad():
+        keys, values = F.linear(net.skills, att.key_value.weight, att.key_value.bias).split(
+            att.embed_dim, -1
+        )
+        keys_t = keys.T * att.scale
+        value_out = values @ att.out.weight.T  # softmax(·) V W_oᵀ + b_o
+        std = F.softplus(net.action_head.std_param)
+    contexts, query_w, query_b = net.contexts, net.query.weight, net.query.bias
+    att_w, att_b, out_b = att.query.weight, att.query.bias, att.out.bias
+    norm = net.norm
+    skill_layers, action_layers = _layers(net.skill_body), _layers(net.action_body)
+    logits_w, logits_b = net.skill_logits.weight, net.skill_logits.bias
+    mean_w, mean_b = net.action_head.mean.weight, net.action_head.mean.bias
+    last = net.num_skills - 1
+
+    def sample(
+        obs: torch.Tensor, prev: torch.Tensor, uniform: torch.Tensor, noise: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        query = F.linear(torch.cat([obs, contexts[prev]], -1), query_w, query_b)  # eq. 2.35
+        scores = F.linear(query, att_w, att_b) @ keys_t
+        x = F.layer_norm(  # eq. 2.36
+            scores.softmax(-1) @ value_out + out_b,
+            norm.normalized_shape,
+            norm.weight,
+            norm.bias,
+            norm.eps,
+        )
+        for weight, bias in skill_layers:
+            x = torch.relu(F.linear(x, weight, bias))
+        cdf = F.linear(x, logits_w, logits_b).softmax(-1).cumsum(-1)
+        skill = (cdf < uniform[:, None]).sum(-1).clamp(max=last)  # eq. 2.37
+        x = torch.cat([obs, contexts[skill]], -1)
+        for weight, bias in action_layers:
+            x = torch.relu(F.linear(x, weight, bias))
+        return skill, torch.tanh(F.linear(x, mean_w, mean_b)) + std * noise  # eq. 2.38-2.39
+
+    return sample
+
+
+def _module_sampler(
+    net: SkillActionNet,
+) -> Callable[
+    [torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]
+]:
+    """The general (multi-head) sampler through the modules."""
+
+    def sample(
+        obs: torch.Tensor, prev: torch.Tensor, uniform: torch.Tensor, noise: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        cdf = net.skill_logits_of(obs, prev).softmax(-1).cumsum(-1)
+        skill = (cdf < uniform[:, None]).sum(-1).clamp(max=net.num_skills - 1)
+        mean, std = net.action_of(obs, skill)
+        return skill, mean + std * noise
+
+    return sample

@@ -1,0 +1,76 @@
+import torch
+
+from seqpgm.rl.nets import ActorCritic, SkillActionNet, SkillAttention, skill_action_sampler
+
+
+def test_attention_matches_its_equation():
+    torch.manual_seed(0)
+    att = SkillAttention(8, num_heads=1)
+    q, skills = torch.randn(5, 8), torch.randn(4, 8)
+    k, v = att.key_value(skills).split(8, -1)
+    expected = att.out(torch.softmax(att.query(q) @ k.T / 8**0.5, -1) @ v)  # eq. 2.33-2.34
+    torch.testing.assert_close(att(q, skills), expected)
+    two = SkillAttention(8, num_heads=2)
+    assert two(q, skills).shape == (5, 8)
+
+
+def test_multi_head_attention_agrees_with_torch():
+    torch.manual_seed(1)
+    ours = SkillAttention(8, num_heads=2)
+    theirs = torch.nn.MultiheadAttention(8, 2, batch_first=True, bias=True)
+    with torch.no_grad():
+        theirs.in_proj_weight.copy_(torch.cat([ours.query.weight, ours.key_value.weight]))
+        theirs.in_proj_bias.copy_(torch.cat([ours.query.bias, ours.key_value.bias]))
+        theirs.out_proj.weight.copy_(ours.out.weight)
+        theirs.out_proj.bias.copy_(ours.out.bias)
+    q, skills = torch.randn(3, 8), torch.randn(4, 8)
+    expected, _ = theirs(q[:, None], skills[None].expand(3, 4, 8), skills[None].expand(3, 4, 8))
+    torch.testing.assert_close(ours(q, skills), expected[:, 0], rtol=1e-5, atol=1e-6)
+
+
+def test_skill_action_shapes_and_arrival_value():
+    torch.manual_seed(0)
+    net = SkillActionNet(obs_dim=6, action_dim=2)
+    obs = torch.randn(7, 6)
+    prev = torch.tensor([0, 1, 2, 3, 4, 4, 0])  # 4 = the episode-start context
+    logits = net.skill_logits_of(obs, prev)
+    assert logits.shape == (7, 4)
+    assert net.skills.shape == (4, 40) and net.contexts.shape == (5, 40)
+    q = net.q_all(obs)
+    assert q.shape == (7, 4)
+    expected = (logits.softmax(-1) * q).sum(-1)  # eq. 2.28
+    torch.testing.assert_close(net.arrival_value(obs, prev), expected)
+    for skill in range(4):
+        idx = torch.full((7,), skill)
+        torch.testing.assert_close(net.q_of(obs, idx), q[:, skill])
+    mean, std = net.action_of(obs, torch.zeros(7, dtype=torch.long))
+    assert mean.shape == std.shape == (7, 2) and torch.all(mean.abs() <= 1)
+
+
+def test_previous_skill_changes_the_skill_policy():
+    torch.manual_seed(0)
+    net = SkillActionNet(obs_dim=3, action_dim=1)
+    obs = torch.randn(1, 3).expand(5, 3)
+    logits = net.skill_logits_of(obs, torch.arange(5))
+    assert not torch.allclose(logits[0], logits[1])
+
+
+def test_fast_sampler_agrees_with_the_modules():
+    torch.manual_seed(2)
+    net = SkillActionNet(obs_dim=5, action_dim=3)
+    obs, prev = torch.randn(64, 5), torch.randint(0, 5, (64,))
+    uniform, noise = torch.rand(64), torch.randn(64, 3)
+    with torch.no_grad():
+        skill, action = skill_action_sampler(net)(obs, prev, uniform, noise)
+        cdf = net.skill_logits_of(obs, prev).softmax(-1).cumsum(-1)
+        expected_skill = (cdf < uniform[:, None]).sum(-1).clamp(max=3)
+        mean, std = net.action_of(obs, expected_skill)
+    assert torch.equal(skill, expected_skill)
+    torch.testing.assert_close(action, mean + std * noise, rtol=1e-5, atol=1e-6)
+
+
+def test_actor_critic_shapes():
+    net = ActorCritic(4, 2)
+    mean, std = net.policy(torch.randn(3, 4))
+    assert mean.shape == (3, 2) and std.shape == (3, 2)
+    assert net.value(torch.randn(3, 4)).shape == (3,)
