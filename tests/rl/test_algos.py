@@ -118,3 +118,25 @@ def test_return_rises_on_inverted_pendulum(algo_cls):
     agent = algo_cls(ENV, seed=0).learn(30_720)
     assert np.mean(agent.recent_returns) > 150
     assert len(agent.recent_returns) == 20
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [{"query": "two_token"}, {"state_dependent_std": True}, {"skill_entropy_coef": 0.01},
+     {"num_heads": 2}],
+)
+def test_author_code_variants_train(variant):
+    agent = SkillAction(ENV, seed=0, **SMALL, **variant).learn(256)
+    assert agent.num_timesteps == 256
+    obs = torch.zeros(3, agent.obs_dim)
+    logits = agent.net.skill_logits_of(obs, torch.tensor([0, 4, 2]))
+    assert logits.shape == (3, 4) and torch.isfinite(logits).all()
+    mean, std = agent.net.action_of(obs, torch.tensor([0, 1, 2]))
+    assert torch.all(std > 0)
+
+
+def test_two_token_first_step_uses_its_own_network():
+    agent = SkillAction(ENV, seed=0, query="two_token", **SMALL)
+    obs = torch.randn(2, agent.obs_dim)
+    start = torch.full((2,), agent.start_index)
+    torch.testing.assert_close(agent.net.skill_logits_of(obs, start), agent.net.first_step(obs))

@@ -48,14 +48,20 @@ class GaussianHead(nn.Module):
     DAC's PPO parameterisation; the std starts at softplus(0) ≈ 0.69.
     """
 
-    def __init__(self, in_dim: int, action_dim: int) -> None:
+    def __init__(self, in_dim: int, action_dim: int, state_dependent_std: bool = False) -> None:
         super().__init__()
         self.mean = layer_init(nn.Linear(in_dim, action_dim), 1e-3)
         self.std_param = nn.Parameter(torch.zeros(action_dim))
+        # the SA author's code's variant: std = softplus(Linear(h))
+        self.std_layer = (
+            layer_init(nn.Linear(in_dim, action_dim), 1e-3) if state_dependent_std else None
+        )
 
     def forward(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean = torch.tanh(self.mean(hidden))
-        return mean, nn.functional.softplus(self.std_param).expand_as(mean)
+        if self.std_layer is not None:
+            return mean, F.softplus(self.std_layer(hidden) + self.std_param)
+        return mean, F.softplus(self.std_param).expand_as(mean)
 
 
 def gaussian_log_prob(action: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
@@ -134,6 +140,11 @@ class SkillActionNet(nn.Module):
     * Action decoder P(a_t | s_t, ô_t) (eq. 2.38-2.39): FFN(concat[s_t, ô_t]) 64-64 ReLU →
       Gaussian with tanh mean and state-independent softplus std.
     * One critic Q_O[s_t, ô_t] (eq. 2.40): FFN 64-64 ReLU → 1.
+
+    Options reproduce the author's code: ``query="two_token"`` (the tokens
+    LayerNorm(ReLU(Linear(s_t))) and the detached ô_{t−1} attend over W_S separately, their
+    outputs concatenated → Linear(2E → M); at an episode's first step a separate FFN
+    s → 64 → M gives the logits) and ``state_dependent_std``.
     """
 
     def __init__(
@@ -144,8 +155,13 @@ class SkillActionNet(nn.Module):
         embed_dim: int = 40,
         num_heads: int = 1,
         hidden: tuple[int, ...] = (64, 64),
+        query: str = "thesis",
+        state_dependent_std: bool = False,
     ) -> None:
         super().__init__()
+        if query not in ("thesis", "two_token"):
+            raise ValueError(f"query must be 'thesis' or 'two_token', got {query!r}")
+        self.query_mode = query
         self.num_skills = num_skills
         # Rows 0 … M−1 are W_S, row M the episode-start context: one tensor, so that looking up
         # ô_{t−1} needs no concatenation at every step.
@@ -158,8 +174,17 @@ class SkillActionNet(nn.Module):
         self.skill_body = MLP(embed_dim, hidden, nn.ReLU)
         self.skill_logits = layer_init(nn.Linear(self.skill_body.out_dim, num_skills), 1e-3)
         self.action_body = MLP(obs_dim + embed_dim, hidden, nn.ReLU)
-        self.action_head = GaussianHead(self.action_body.out_dim, action_dim)
+        self.action_head = GaussianHead(self.action_body.out_dim, action_dim, state_dependent_std)
         self.critic_body = MLP(obs_dim + embed_dim, hidden, nn.ReLU)
+        if query == "two_token":
+            self.state_token = nn.Sequential(
+                layer_init(nn.Linear(obs_dim, embed_dim)), nn.ReLU(), nn.LayerNorm(embed_dim)
+            )
+            self.two_token_logits = layer_init(nn.Linear(2 * embed_dim, num_skills), 1e-3)
+            self.first_step = nn.Sequential(
+                MLP(obs_dim, (hidden[0],), nn.ReLU),
+                layer_init(nn.Linear(hidden[0], num_skills), 1e-3),
+            )
         self.critic_head = layer_init(nn.Linear(self.critic_body.out_dim, 1), 1e-3)
 
     @property
@@ -169,10 +194,19 @@ class SkillActionNet(nn.Module):
 
     def skill_logits_of(self, obs: torch.Tensor, prev_skill: torch.Tensor) -> torch.Tensor:
         """Logits of P(o_t | s_t, ô_{t−1}), shape (B, M); ``prev_skill`` in 0 … M (M = start)."""
+        if self.query_mode == "two_token":
+            return self._two_token_logits(obs, prev_skill)
         prev_context = self.contexts[prev_skill]
         query = self.query(torch.cat([obs, prev_context], dim=-1))  # eq. 2.35
         density = self.norm(self.attention(query, self.skills))  # eq. 2.36
         return self.skill_logits(self.skill_body(density))
+
+    def _two_token_logits(self, obs: torch.Tensor, prev_skill: torch.Tensor) -> torch.Tensor:
+        state_out = self.attention(self.state_token(obs), self.skills)
+        skill_out = self.attention(self.contexts[prev_skill].detach(), self.skills)
+        logits = self.two_token_logits(torch.cat([state_out, skill_out], -1))
+        starting = (prev_skill == self.num_skills)[:, None]
+        return torch.where(starting, self.first_step(obs), logits)
 
     def action_of(
         self, obs: torch.Tensor, skill: torch.Tensor
@@ -228,8 +262,10 @@ def skill_action_sampler(
     Returns ``sample(obs, prev_skill, uniform, noise) -> (skill, action)``: the skill inverts
     the categorical CDF at ``uniform`` (B,), the action is ``mean + std·noise``.
     """
-    if net.attention.num_heads != 1 or any(
-        not isinstance(m, nn.ReLU | nn.Linear) for b in (net.skill_body, net.action_body) for m in b
+    if (
+        net.attention.num_heads != 1
+        or net.query_mode != "thesis"
+        or net.action_head.std_layer is not None
     ):
         return _module_sampler(net)
     att = net.attention

@@ -42,13 +42,16 @@ __all__ = ["SkillAction", "SkillActionConfig"]
 class SkillActionConfig(OnPolicyConfig):
     """SA hyper-parameters: the PPO ones plus the skill architecture (thesis defaults).
 
-    ``skill_entropy_coef = 0.01`` is the author's code's variant (the thesis states none).
+    The author's code's variants are options: ``skill_entropy_coef = 0.01`` (the thesis states
+    no skill entropy bonus), ``query = "two_token"`` and ``state_dependent_std = True``.
     """
 
     num_skills: int = 4
     embed_dim: int = 40
     num_heads: int = 1
     skill_entropy_coef: float = 0.0
+    query: str = "thesis"
+    state_dependent_std: bool = False
 
     def validate(self) -> None:
         super().validate()
@@ -59,6 +62,12 @@ class SkillActionConfig(OnPolicyConfig):
         if self.embed_dim % self.num_heads:
             raise ConfigError(
                 f"embed_dim ({self.embed_dim}) must be divisible by num_heads ({self.num_heads})"
+            )
+        if self.query not in ("thesis", "two_token"):
+            raise ConfigError(f"query must be 'thesis' or 'two_token', got {self.query!r}")
+        if not isinstance(self.state_dependent_std, bool):
+            raise ConfigError(
+                f"state_dependent_std must be true or false, got {self.state_dependent_std!r}"
             )
         if not np.isfinite(self.skill_entropy_coef) or self.skill_entropy_coef < 0:
             raise ConfigError(f"skill_entropy_coef must be ≥ 0, got {self.skill_entropy_coef!r}")
@@ -85,7 +94,8 @@ class SkillAction(OnPolicyAlgorithm):
     def _build(self) -> SkillActionNet:
         c = self.config
         return SkillActionNet(
-            self.obs_dim, self.action_dim, c.num_skills, c.embed_dim, c.num_heads, tuple(c.hidden)
+            self.obs_dim, self.action_dim, c.num_skills, c.embed_dim, c.num_heads,
+            tuple(c.hidden), c.query, c.state_dependent_std,
         )
 
     def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
