@@ -2,9 +2,10 @@
 
 * ``throughput``: steady-state environment steps per second on HalfCheetah-v5 with 1 env,
   rollout 2048, 10 epochs, minibatch 64 (the thesis / DAC settings). The first update is a
-  warm-up and is excluded; then ``--updates`` updates are timed. Where the time goes is
-  reported as the rollout and update shares and the raw environment's own steps per second.
-  PPO and SA run in the same process, one after the other, so they see the same machine.
+  warm-up and is excluded; then ``--updates`` updates of each are timed, PPO and SA
+  alternating in one process so that both see the same machine; medians are reported. Where
+  the time goes: the rollout and update shares, µs per environment step in the rollout, ms
+  per minibatch in the update, and the raw environment's own steps per second.
 * ``startup``: wall time of ``seqpgm rl train --steps 1`` (imports, environment creation, one
   step, one update, the run directory) and of importing the package.
 
@@ -40,38 +41,47 @@ def raw_env_steps_per_second(env_id: str, steps: int = 5000) -> float:
     return steps / elapsed
 
 
-def throughput(algo: str, env_id: str, updates: int) -> dict:
+def throughput(env_id: str, updates: int) -> list[dict]:
+    """Time PPO and SA updates alternately, so that load on the machine hits both alike."""
     from seqpgm.rl.algos import ALGORITHMS
 
-    agent = ALGORITHMS[algo](env_id, seed=0)
-    rollout = agent.config.rollout_length
-    agent.learn(rollout)  # warm-up: first allocations, lazy imports
-    stats: list[dict[str, float]] = []
-    start = time.perf_counter()
-    agent.learn(rollout * (updates + 1), callback=lambda _, s: stats.append(dict(s)))
-    elapsed = time.perf_counter() - start
-    agent.close()
-    rollout_s = float(np.mean([s["rollout_seconds"] for s in stats]))
-    update_s = float(np.mean([s["update_seconds"] for s in stats]))
-    return {
-        "benchmark": "rl_throughput",
-        "measurement": "throughput",
-        "algo": algo,
-        "env": env_id,
-        "num_envs": 1,
-        "rollout_length": rollout,
-        "epochs": agent.config.epochs,
-        "minibatch_size": agent.config.minibatch_size,
-        "timed_updates": updates,
-        "steps_per_second": round(rollout * updates / elapsed, 1),
-        "rollout_seconds_per_update": round(rollout_s, 4),
-        "update_seconds_per_update": round(update_s, 4),
-        "rollout_share": round(rollout_s / (rollout_s + update_s), 3),
-        "rollout_us_per_step": round(1e6 * rollout_s / rollout, 1),
-        "update_ms_per_minibatch": round(
-            1e3 * update_s / (agent.config.epochs * rollout / agent.config.minibatch_size), 3
-        ),
-    }
+    agents = {algo: ALGORITHMS[algo](env_id, seed=0) for algo in ("ppo", "sa")}
+    stats: dict[str, list[dict[str, float]]] = {algo: [] for algo in agents}
+    seconds: dict[str, list[float]] = {algo: [] for algo in agents}
+    for agent in agents.values():
+        agent.learn(agent.config.rollout_length)  # warm-up: first allocations, lazy imports
+    for _ in range(updates):
+        for algo, agent in agents.items():
+            target = agent.num_timesteps + agent.config.rollout_length
+            start = time.perf_counter()
+            agent.learn(target, callback=lambda _, s, algo=algo: stats[algo].append(dict(s)))
+            seconds[algo].append(time.perf_counter() - start)
+    rows = []
+    for algo, agent in agents.items():
+        config = agent.config
+        rollout = config.rollout_length
+        rollout_s = float(np.median([s["rollout_seconds"] for s in stats[algo]]))
+        update_s = float(np.median([s["update_seconds"] for s in stats[algo]]))
+        minibatches = config.epochs * rollout / config.minibatch_size
+        rows.append({
+            "benchmark": "rl_throughput",
+            "measurement": "throughput",
+            "algo": algo,
+            "env": env_id,
+            "num_envs": 1,
+            "rollout_length": rollout,
+            "epochs": config.epochs,
+            "minibatch_size": config.minibatch_size,
+            "timed_updates": updates,
+            "steps_per_second": round(rollout / float(np.median(seconds[algo])), 1),
+            "rollout_seconds_per_update": round(rollout_s, 4),
+            "update_seconds_per_update": round(update_s, 4),
+            "rollout_share": round(rollout_s / (rollout_s + update_s), 3),
+            "rollout_us_per_step": round(1e6 * rollout_s / rollout, 1),
+            "update_ms_per_minibatch": round(1e3 * update_s / minibatches, 3),
+        })
+        agent.close()
+    return rows
 
 
 def startup(env_id: str) -> dict:
@@ -112,11 +122,11 @@ def startup(env_id: str) -> dict:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--updates", type=int, default=3)
+    parser.add_argument("--updates", type=int, default=5)
     parser.add_argument("--env", default="HalfCheetah-v5")
     args = parser.parse_args(argv)
     raw = raw_env_steps_per_second(args.env)
-    rows = [throughput(algo, args.env, args.updates) for algo in ("ppo", "sa")]
+    rows = throughput(args.env, args.updates)
     ppo, sa = rows
     for row in rows:
         row["raw_env_steps_per_second"] = round(raw, 1)

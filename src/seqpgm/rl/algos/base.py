@@ -279,45 +279,42 @@ class OnPolicyAlgorithm:
             name: torch.zeros((length, n, *shape), dtype=dtype)
             for name, (shape, dtype) in fields.items()
         }
-        rewards = torch.zeros((length, n))
-        dones = torch.zeros((length, n))
+        rewards = np.zeros((length, n))
+        dones = np.zeros((length, n), dtype=bool)
         low = self.envs.single_action_space.low
         high = self.envs.single_action_space.high
         assert self._obs is not None
         obs_raw = self._obs
         self._draw_rollout_noise(length)
-        for t in range(length):
-            starting = np.flatnonzero(self._episode_start)
-            if starting.size:
-                self._on_episode_start(starting)
-            obs = self._normalized(obs_raw, update=True)
-            with torch.no_grad():
-                action, step_fields = self._act(obs)
-            for name, value in step_fields.items():
-                store[name][t] = value
-            env_action = np.clip(action.numpy().astype(np.float64), low, high)
-            obs_raw, reward, terminated, truncated, infos = self.envs.step(env_action)
-            reward = np.asarray(reward, dtype=np.float64)
-            done = np.logical_or(terminated, truncated)
-            self._track_episodes(reward, done, logger, self.num_timesteps + (t + 1) * n)
-            rewards[t] = torch.from_numpy(reward.astype(np.float32))
-            # A time-limit end is not an end of the task: bootstrap it from the value of the
-            # final observation, which SAME_STEP autoreset delivers in infos["final_obs"].
-            cut = np.flatnonzero(np.logical_and(truncated, np.logical_not(terminated)))
-            if cut.size:
-                final = np.stack([infos["final_obs"][i] for i in cut])
-                with torch.no_grad():
-                    bootstrap = self._state_value(self._normalized(final, update=False), cut)
-                rewards[t, cut] += self.config.gamma * bootstrap
-            dones[t] = torch.from_numpy(done.astype(np.float32))
-            self._episode_start = done
-        self._obs = obs_raw
-        self.num_timesteps += length * n
         with torch.no_grad():
+            for t in range(length):
+                starting = np.flatnonzero(self._episode_start)
+                if starting.size:
+                    self._on_episode_start(starting)
+                obs = self._normalized(obs_raw, update=True)
+                action, step_fields = self._act(obs)
+                for name, value in step_fields.items():
+                    store[name][t] = value
+                env_action = np.clip(action.numpy().astype(np.float64), low, high)
+                obs_raw, reward, terminated, truncated, infos = self.envs.step(env_action)
+                done = np.logical_or(terminated, truncated)
+                rewards[t] = reward
+                self._track_episodes(rewards[t], done, logger, self.num_timesteps + (t + 1) * n)
+                # A time-limit end is not an end of the task: bootstrap it from the value of the
+                # final observation, which SAME_STEP autoreset delivers in infos["final_obs"].
+                cut = np.flatnonzero(np.logical_and(truncated, np.logical_not(terminated)))
+                if cut.size:
+                    final = np.stack([infos["final_obs"][i] for i in cut])
+                    bootstrap = self._state_value(self._normalized(final, update=False), cut)
+                    rewards[t, cut] += self.config.gamma * bootstrap.numpy()
+                dones[t] = done
+                self._episode_start = done
+            self._obs = obs_raw
+            self.num_timesteps += length * n
             last_values = self._state_value(self._normalized(obs_raw, update=False), np.arange(n))
             self._complete_rollout(store)
-        store["reward"] = rewards
-        store["done"] = dones
+        store["reward"] = torch.from_numpy(rewards.astype(np.float32))
+        store["done"] = torch.from_numpy(dones.astype(np.float32))
         store["last_value"] = last_values
         # envs whose episode ends at the last step restart: their bootstrap is masked by done
         return store

@@ -94,8 +94,14 @@ class SkillAction(OnPolicyAlgorithm):
     def _build(self) -> SkillActionNet:
         c = self.config
         return SkillActionNet(
-            self.obs_dim, self.action_dim, c.num_skills, c.embed_dim, c.num_heads,
-            tuple(c.hidden), c.query, c.state_dependent_std,
+            self.obs_dim,
+            self.action_dim,
+            c.num_skills,
+            c.embed_dim,
+            c.num_heads,
+            tuple(c.hidden),
+            c.query,
+            c.state_dependent_std,
         )
 
     def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
@@ -129,6 +135,7 @@ class SkillAction(OnPolicyAlgorithm):
     def _draw_rollout_noise(self, length: int) -> None:
         super()._draw_rollout_noise(length)
         self._sampler = skill_action_sampler(self.net)  # parameters are fixed for the rollout
+        self._skill_log: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
         steps_envs = store["skill"].shape
@@ -148,6 +155,13 @@ class SkillAction(OnPolicyAlgorithm):
         }
         for name, value in fields.items():
             store[name] = value.reshape(steps_envs)
+        if self._logger is not None and self._skill_log:
+            episodes = np.stack([e for e, _ in self._skill_log]).reshape(-1)
+            t = np.stack([t for _, t in self._skill_log]).reshape(-1)
+            envs = np.tile(np.arange(self.num_envs), len(self._skill_log))
+            self._logger.skills(
+                envs, episodes, t, store["skill"][: len(self._skill_log)].reshape(-1).numpy()
+            )
 
     def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
         # V[s, ô_t]: the next skill would be drawn given the skill just used
