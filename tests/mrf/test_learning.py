@@ -202,7 +202,7 @@ def test_latent_joint_feature_gives_the_energy(mrf, seed, k):
     unary_weight, pairwise_weight = rng.normal(), rng.uniform(0.0, 2.0)
     theta = np.concatenate([theta_h, [unary_weight, pairwise_weight]])
     y = rng.integers(0, 2, size=mrf.n_nodes).astype(np.int8)
-    feature = estimator._joint_feature(mrf, y, theta_h)
+    feature = estimator._joint_feature(mrf, y, theta)
     assert feature.shape == (2 * k + 1,)
     envelope = latent_envelope(theta_h) if mrf.n_cliques else None
     expected = _scaled_mrf(mrf, unary_weight, pairwise_weight).energy(y, envelope)

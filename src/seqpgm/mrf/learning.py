@@ -72,6 +72,55 @@ class _EnvelopeLearner(_Estimator):
     ) -> NDArray[np.int8]:
         raise NotImplementedError  # pragma: no cover - every learner overrides it
 
+    def _joint_feature(
+        self, mrf: BinaryMRF, y: NDArray[np.int8], theta: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        raise NotImplementedError  # pragma: no cover - every learner overrides it
+
+    def _check_fit_input(
+        self, mrfs: Sequence[BinaryMRF], labels: Sequence[ArrayLike]
+    ) -> tuple[list[BinaryMRF], list[NDArray[np.int8]]]:
+        mrf_list, label_list = _check_training_set(mrfs, labels)
+        if not any(m.n_cliques for m in mrf_list):
+            raise InputError("no training MRF has cliques, so there is no envelope to learn")
+        if self.learn_pairwise and not any(m.n_edges for m in mrf_list):
+            raise InputError("learn_pairwise=True but no training MRF has pairwise edges")
+        return mrf_list, label_list
+
+    def _most_violated(
+        self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Features and losses of every example's loss-augmented MAP labelling under θ."""
+        features, losses = [], []
+        for mrf, y in zip(mrfs, labels, strict=True):
+            y_hat = self._predict_one(mrf, theta, loss_augment=y)
+            features.append(self._joint_feature(mrf, y_hat, theta))
+            losses.append(np.mean(y_hat != y))
+        return np.array(features), np.array(losses)
+
+    def _truth_features(
+        self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
+    ) -> NDArray[np.float64]:
+        """ψ of every ground truth (with z completed under θ where the model is latent)."""
+        return np.array(
+            [self._joint_feature(m, y, theta) for m, y in zip(mrfs, labels, strict=True)]
+        )
+
+    def _recorder(
+        self, history: list[dict[str, float]], started: float, outer: int
+    ) -> Callable[[dict[str, float]], None]:
+        def record(entry: dict[str, float]) -> None:
+            entry = {"outer": outer, **entry, "seconds": time.perf_counter() - started}
+            history.append(entry)
+            if self.verbose:
+                print(
+                    f"outer {outer} iteration {entry['iteration']}: objective "
+                    f"{entry['objective']:.6g} violation {entry['violation']:.3g} "
+                    f"lines {entry['active_lines']}"
+                )
+
+        return record
+
     def _fitted_theta(self) -> NDArray[np.float64]:
         if not hasattr(self, "theta_"):
             raise NotFittedError(
@@ -352,11 +401,11 @@ class LatentSSVM(_EnvelopeLearner):
 
     # -- model --------------------------------------------------------------------------------
     def _joint_feature(
-        self, mrf: BinaryMRF, y: NDArray[np.int8], theta_h: NDArray[np.float64]
+        self, mrf: BinaryMRF, y: NDArray[np.int8], theta: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """ψ(y, z) with z completed for y under θ^H (eq. 4.25, 4.28, 4.31)."""
         values = mrf._clique_values(y)
-        z = _complete_latent(theta_h, values)
+        z = _complete_latent(self._split(theta)[0], values)
         unary, pairwise = _base_features(mrf, y)
         parts = [
             [values.sum()],
@@ -417,11 +466,7 @@ class LatentSSVM(_EnvelopeLearner):
         self
         """
         self._validate_params()
-        mrf_list, label_list = _check_training_set(mrfs, labels)
-        if not any(m.n_cliques for m in mrf_list):
-            raise InputError("no training MRF has cliques, so there is no envelope to learn")
-        if self.learn_pairwise and not any(m.n_edges for m in mrf_list):
-            raise InputError("learn_pairwise=True but no training MRF has pairwise edges")
+        mrf_list, label_list = self._check_fit_input(mrfs, labels)
         started = time.perf_counter()
         history: list[dict[str, float]] = []
         theta = self._initial_theta(mrf_list, label_list)
@@ -441,19 +486,14 @@ class LatentSSVM(_EnvelopeLearner):
                 describe=lambda th: latent_envelope(self._split(th)[0]).n_active,
             )
 
-            def record(entry: dict[str, float], outer: int = outer) -> None:
-                entry = {"outer": outer, **entry, "seconds": time.perf_counter() - started}
-                history.append(entry)
-                if self.verbose:
-                    print(
-                        f"outer {outer} inner {entry['iteration']}: objective "
-                        f"{entry['objective']:.6g} violation {entry['violation']:.3g} "
-                        f"lines {entry['active_lines']}"
-                    )
-
             # CCCP step 2: the structural SVM of eq. 4.34 with z* fixed.
             new_theta, _, iterations, inner_converged = _cutting_plane(
-                problem, self.C, self.max_inner, self.tol, self.qp_solver, record
+                problem,
+                self.C,
+                self.max_inner,
+                self.tol,
+                self.qp_solver,
+                self._recorder(history, started, outer),
             )
             n_inner += iterations
             # The latent objective (eq. 4.32) at the new θ, with z* completed under it.
@@ -481,14 +521,6 @@ class LatentSSVM(_EnvelopeLearner):
         self.fit_params_ = self.get_params()
         return self
 
-    def _truth_features(
-        self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
-    ) -> NDArray[np.float64]:
-        theta_h = self._split(theta)[0]
-        return np.array(
-            [self._joint_feature(m, y, theta_h) for m, y in zip(mrfs, labels, strict=True)]
-        )
-
     def _latent_objective(
         self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
     ) -> float:
@@ -498,17 +530,6 @@ class LatentSSVM(_EnvelopeLearner):
         return 0.5 * float(theta @ theta) + self.C * max(
             0.0, float(losses.mean() - gradient @ theta)
         )
-
-    def _most_violated(
-        self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        theta_h = self._split(theta)[0]
-        features, losses = [], []
-        for mrf, y in zip(mrfs, labels, strict=True):
-            y_hat = self._predict_one(mrf, theta, loss_augment=y)
-            features.append(self._joint_feature(mrf, y_hat, theta_h))
-            losses.append(np.mean(y_hat != y))
-        return np.array(features), np.array(losses)
 
 
 # -- Gould 2015 --------------------------------------------------------------------------------
@@ -604,7 +625,10 @@ class EnvelopeSSVM(_EnvelopeLearner):
         pairwise = float(theta[k + 2]) if self.learn_pairwise else 0.0
         return theta[: k + 1], float(theta[k + 1]), pairwise
 
-    def _joint_feature(self, mrf: BinaryMRF, y: NDArray[np.int8]) -> NDArray[np.float64]:
+    def _joint_feature(
+        self, mrf: BinaryMRF, y: NDArray[np.int8], theta: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
+        """Interpolation features of eq. (Gould 2015) with ψ^unary and ψ^pairwise; no latent."""
         unary, pairwise = _base_features(mrf, y)
         parts = [_interpolation_features(mrf._clique_values(y), self.n_samples), [unary]]
         if self.learn_pairwise:
@@ -625,43 +649,25 @@ class EnvelopeSSVM(_EnvelopeLearner):
         _check_number("C", self.C)
         _check_number("max_iter", self.max_iter, integer=True)
         _check_number("tol", self.tol, strict=False)
-        mrf_list, label_list = _check_training_set(mrfs, labels)
-        if not any(m.n_cliques for m in mrf_list):
-            raise InputError("no training MRF has cliques, so there is no envelope to learn")
-        if self.learn_pairwise and not any(m.n_edges for m in mrf_list):
-            raise InputError("learn_pairwise=True but no training MRF has pairwise edges")
+        mrf_list, label_list = self._check_fit_input(mrfs, labels)
         started = time.perf_counter()
         history: list[dict[str, float]] = []
-
-        def record(entry: dict[str, float]) -> None:
-            entry = {"outer": 1, **entry, "seconds": time.perf_counter() - started}
-            history.append(entry)
-            if self.verbose:
-                print(
-                    f"iteration {entry['iteration']}: objective {entry['objective']:.6g} "
-                    f"violation {entry['violation']:.3g} lines {entry['active_lines']}"
-                )
-
-        def most_violated(theta: NDArray[np.float64]):
-            features, losses = [], []
-            for mrf, y in zip(mrf_list, label_list, strict=True):
-                y_hat = self._predict_one(mrf, theta, loss_augment=y)
-                features.append(self._joint_feature(mrf, y_hat))
-                losses.append(np.mean(y_hat != y))
-            return np.array(features), np.array(losses)
-
+        start = np.zeros(self._n_features())
         problem = _Problem(
             n_features=self._n_features(),
             constraints=self._constraints(),
-            truth_features=np.array(
-                [self._joint_feature(m, y) for m, y in zip(mrf_list, label_list, strict=True)]
-            ),
-            most_violated=most_violated,
+            truth_features=self._truth_features(start, mrf_list, label_list),
+            most_violated=lambda th: self._most_violated(th, mrf_list, label_list),
             project=self._project,
             describe=lambda th: sampled_envelope(self._split(th)[0]).n_active,
         )
         theta, _, iterations, converged = _cutting_plane(
-            problem, self.C, self.max_iter, self.tol, self.qp_solver, record
+            problem,
+            self.C,
+            self.max_iter,
+            self.tol,
+            self.qp_solver,
+            self._recorder(history, started, 1),
         )
         self.theta_ = np.concatenate([theta, [] if self.learn_pairwise else [0.0]])
         samples, self.unary_weight_, self.pairwise_weight_ = self._split(theta)

@@ -15,6 +15,18 @@ from seqpgm.errors import DependencyError
 __all__ = ["save_boards", "save_envelopes"]
 
 
+def _save(fig: object, path: str | os.PathLike[str], title: str | None) -> Path:
+    """Title, lay out and write a figure atomically as PNG, then release it."""
+    plt = _pyplot()
+    if title:
+        fig.suptitle(title, fontsize=11)  # type: ignore[attr-defined]
+    fig.tight_layout()  # type: ignore[attr-defined]
+    try:
+        return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))  # type: ignore[attr-defined]
+    finally:
+        plt.close(fig)
+
+
 def _pyplot():
     try:
         import matplotlib
@@ -55,13 +67,7 @@ def save_boards(
         ax.set_title(caption, fontsize=10)
         ax.set_xticks([])
         ax.set_yticks([])
-    if title:
-        fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    try:
-        return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
-    finally:
-        plt.close(fig)
+    return _save(fig, path, title)
 
 
 def save_envelopes(
@@ -103,10 +109,4 @@ def save_envelopes(
         ax.set_xlabel("W_c(y_c)")
         ax.set_title(f"{caption}: {env.n_active} active lines", fontsize=10)
         ax.legend(fontsize=8, loc="best")
-    if title:
-        fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    try:
-        return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
-    finally:
-        plt.close(fig)
+    return _save(fig, path, title)
