@@ -63,23 +63,25 @@ def throughput(env_id: str, updates: int) -> list[dict]:
         rollout_s = float(np.median([s["rollout_seconds"] for s in stats[algo]]))
         update_s = float(np.median([s["update_seconds"] for s in stats[algo]]))
         minibatches = config.epochs * rollout / config.minibatch_size
-        rows.append({
-            "benchmark": "rl_throughput",
-            "measurement": "throughput",
-            "algo": algo,
-            "env": env_id,
-            "num_envs": 1,
-            "rollout_length": rollout,
-            "epochs": config.epochs,
-            "minibatch_size": config.minibatch_size,
-            "timed_updates": updates,
-            "steps_per_second": round(rollout / float(np.median(seconds[algo])), 1),
-            "rollout_seconds_per_update": round(rollout_s, 4),
-            "update_seconds_per_update": round(update_s, 4),
-            "rollout_share": round(rollout_s / (rollout_s + update_s), 3),
-            "rollout_us_per_step": round(1e6 * rollout_s / rollout, 1),
-            "update_ms_per_minibatch": round(1e3 * update_s / minibatches, 3),
-        })
+        rows.append(
+            {
+                "benchmark": "rl_throughput",
+                "measurement": "throughput",
+                "algo": algo,
+                "env": env_id,
+                "num_envs": 1,
+                "rollout_length": rollout,
+                "epochs": config.epochs,
+                "minibatch_size": config.minibatch_size,
+                "timed_updates": updates,
+                "steps_per_second": round(rollout / float(np.median(seconds[algo])), 1),
+                "rollout_seconds_per_update": round(rollout_s, 4),
+                "update_seconds_per_update": round(update_s, 4),
+                "rollout_share": round(rollout_s / (rollout_s + update_s), 3),
+                "rollout_us_per_step": round(1e6 * rollout_s / rollout, 1),
+                "update_ms_per_minibatch": round(1e3 * update_s / minibatches, 3),
+            }
+        )
         agent.close()
     return rows
 

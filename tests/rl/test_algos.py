@@ -122,8 +122,12 @@ def test_return_rises_on_inverted_pendulum(algo_cls):
 
 @pytest.mark.parametrize(
     "variant",
-    [{"query": "two_token"}, {"state_dependent_std": True}, {"skill_entropy_coef": 0.01},
-     {"num_heads": 2}],
+    [
+        {"query": "two_token"},
+        {"state_dependent_std": True},
+        {"skill_entropy_coef": 0.01},
+        {"num_heads": 2},
+    ],
 )
 def test_author_code_variants_train(variant):
     agent = SkillAction(ENV, seed=0, **SMALL, **variant).learn(256)
@@ -132,7 +136,7 @@ def test_author_code_variants_train(variant):
     logits = agent.net.skill_logits_of(obs, torch.tensor([0, 4, 2]))
     assert logits.shape == (3, 4) and torch.isfinite(logits).all()
     mean, std = agent.net.action_of(obs, torch.tensor([0, 1, 2]))
-    assert torch.all(std > 0)
+    assert mean.shape == (3, agent.action_dim) and torch.all(std > 0)
 
 
 def test_two_token_first_step_uses_its_own_network():
