@@ -144,9 +144,11 @@ class OnPolicyAlgorithm:
         self.action_dim = int(np.prod(self.envs.single_action_space.shape))
         torch.manual_seed(self.seed)
         self.net = self._build()
-        # fused: one kernel for all parameters instead of ~10 small ops per tensor
+        self._flat_params, self._flat_grads = _flatten_parameters(self.net)
+        # One flat parameter: Adam, gradient clipping and zeroing are a handful of kernels
+        # instead of ~10 small ops per parameter tensor (that loop was 44 % of an SA minibatch).
         self.optimizer = torch.optim.Adam(
-            self.net.parameters(),
+            [self._flat_params],
             lr=self.config.learning_rate,
             eps=self.config.adam_eps,
             fused=True,
@@ -338,11 +340,11 @@ class OnPolicyAlgorithm:
         self._episode_length[done] = 0
 
     def _clip_and_step(self, loss: torch.Tensor) -> float:
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        norm = torch.nn.utils.clip_grad_norm_(
-            self.net.parameters(), self.config.max_grad_norm, foreach=True
-        )
+        """Backward, clip the global gradient norm (as ``clip_grad_norm_``), one Adam step."""
+        self._flat_grads.zero_()
+        loss.backward()  # accumulates in place into the views of _flat_grads
+        norm = torch.linalg.vector_norm(self._flat_grads)
+        self._flat_grads.mul_((self.config.max_grad_norm / (norm + 1e-6)).clamp(max=1.0))
         self.optimizer.step()
         return float(norm)
 
@@ -475,6 +477,28 @@ class OnPolicyAlgorithm:
     def close(self) -> None:
         """Close the environments."""
         self.envs.close()
+
+
+def _flatten_parameters(net: torch.nn.Module) -> tuple[torch.nn.Parameter, torch.Tensor]:
+    """Make every parameter (and its gradient) a view into one flat buffer.
+
+    The module's parameters stay leaves with their own shapes; autograd accumulates into the
+    pre-set ``.grad`` views in place, so the flat gradient is complete after ``backward``.
+    """
+    params = list(net.parameters())
+    total = sum(p.numel() for p in params)
+    flat = torch.nn.Parameter(torch.zeros(total))
+    grads = torch.zeros(total)
+    flat.grad = grads
+    offset = 0
+    with torch.no_grad():
+        for p in params:
+            n = p.numel()
+            flat[offset : offset + n].copy_(p.reshape(-1))
+            p.data = flat.data[offset : offset + n].view_as(p)
+            p.grad = grads[offset : offset + n].view_as(p)
+            offset += n
+    return flat, grads
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
