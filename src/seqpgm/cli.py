@@ -1,5 +1,5 @@
-"""The ``seqpgm`` command line: one sub-command group per part (``mrf``; ``rl`` and ``market``
-as they land) and ``demo``.
+"""The ``seqpgm`` command line: one sub-command group per part (``mrf``, ``rl``, ``market``)
+and ``demo``.
 
 Errors a user can cause end the command with one line on stderr and exit status 1, never a
 traceback; wrong options are reported by the parser with exit status 2.
@@ -15,6 +15,7 @@ import typer
 
 from seqpgm import __version__
 from seqpgm.errors import SeqpgmError
+from seqpgm.market._cli import app as market_app
 from seqpgm.mrf._cli import app as mrf_app
 from seqpgm.rl._cli import app as rl_app
 
@@ -30,6 +31,7 @@ app = typer.Typer(
 )
 app.add_typer(mrf_app, name="mrf")
 app.add_typer(rl_app, name="rl")
+app.add_typer(market_app, name="market")
 
 
 def _print_version(value: bool) -> None:
@@ -69,6 +71,10 @@ def demo(
     )
     typer.echo("== RL: a short Skill-Action run on InvertedPendulum-v5 (thesis Algorithm 1) ==")
     _rl_demo(out / "rl-sa")
+    typer.echo("== Market: a synthetic lead-lag market and a short baseline run (thesis §5.3) ==")
+    from seqpgm.market._cli import run_market_demo
+
+    run_market_demo(out / "market")
     typer.echo(f"demo outputs are in {out}")
 
 

@@ -1,0 +1,110 @@
+"""Stock movement prediction (thesis ch. 5): bar data, indicators, a synthetic market, baselines.
+
+Public API
+----------
+load_bars, validate_bars, LoadPolicy, Bars, ValidationReport, Problem
+    Read CSV / Parquet bars (long files, directories, one file per symbol), report every
+    problem (:func:`validate_bars`), and load with a policy per problem (:func:`load_bars`).
+make_dataset, MarketDataset, Scaler
+    Windows of ``lag`` bars within one trading day, the next bar's movement as label (down /
+    flat / up, or up vs not), a split by days, per-symbol z-scores from the training days.
+make_panel, Panel
+    Samples aligned by the step they predict (steps × symbols, with a mask), for the MRF.
+read_sectors, Sectors
+    Sectors file → cliques and clique weights.
+feature_frame, compute_indicators, INDICATORS, FEATURE_SETS
+    The eight indicators of table 5.1 and the ``market`` / ``indicator`` feature sets.
+synthesize, write_synthetic, SyntheticMarket, PlantedStructure
+    A minute-bar market whose sector leaders move first.
+LSTM, ALSTM, DARNN, build_model
+    The baselines of table 5.2 (PyTorch).
+TrainConfig, train, evaluate, load_run, Run
+    Training runs (run directory, checkpoints, resume) and their evaluation.
+binary_metrics, grouped_metrics
+    Accuracy, precision, recall and F1 with 'up' positive.
+
+torch is imported only when a model, :func:`train` or :func:`evaluate` is first used.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from seqpgm.market.data import (
+    Bars,
+    LoadPolicy,
+    MarketDataset,
+    Panel,
+    Problem,
+    Scaler,
+    Sectors,
+    ValidationReport,
+    load_bars,
+    make_dataset,
+    make_panel,
+    read_sectors,
+    validate_bars,
+)
+from seqpgm.market.indicators import FEATURE_SETS, INDICATORS, compute_indicators, feature_frame
+from seqpgm.market.metrics import binary_metrics, grouped_metrics
+from seqpgm.market.synthetic import PlantedStructure, SyntheticMarket, synthesize, write_synthetic
+
+if TYPE_CHECKING:
+    from seqpgm.market.models import ALSTM, DARNN, LSTM, build_model
+    from seqpgm.market.train import Run, TrainConfig, evaluate, load_run, train
+
+__all__ = [
+    "ALSTM",
+    "DARNN",
+    "FEATURE_SETS",
+    "INDICATORS",
+    "LSTM",
+    "Bars",
+    "LoadPolicy",
+    "MarketDataset",
+    "Panel",
+    "PlantedStructure",
+    "Problem",
+    "Run",
+    "Scaler",
+    "Sectors",
+    "SyntheticMarket",
+    "TrainConfig",
+    "ValidationReport",
+    "binary_metrics",
+    "build_model",
+    "compute_indicators",
+    "evaluate",
+    "feature_frame",
+    "grouped_metrics",
+    "load_bars",
+    "load_run",
+    "make_dataset",
+    "make_panel",
+    "read_sectors",
+    "synthesize",
+    "train",
+    "validate_bars",
+    "write_synthetic",
+]
+
+_LAZY = {
+    "ALSTM": "seqpgm.market.models",
+    "DARNN": "seqpgm.market.models",
+    "LSTM": "seqpgm.market.models",
+    "build_model": "seqpgm.market.models",
+    "Run": "seqpgm.market.train",
+    "TrainConfig": "seqpgm.market.train",
+    "evaluate": "seqpgm.market.train",
+    "load_run": "seqpgm.market.train",
+    "train": "seqpgm.market.train",
+}
+
+
+def __getattr__(name: str) -> Any:
+    # torch takes seconds to import: the data tools should not pay for it.
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'seqpgm.market' has no attribute {name!r}")

@@ -1,0 +1,204 @@
+"""``seqpgm market …`` commands: validate, synth, train, evaluate."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+app = typer.Typer(
+    help="Stock movement prediction (thesis ch. 5): bar data, indicators, baselines.",
+    no_args_is_help=True,
+)
+
+
+class ModelName(StrEnum):
+    """Baselines of table 5.2."""
+
+    lstm = "lstm"
+    alstm = "alstm"
+    darnn = "darnn"
+
+
+class FeatureSet(StrEnum):
+    """Feature sets of §5.3."""
+
+    market = "market"
+    indicator = "indicator"
+
+
+class LabelKind(StrEnum):
+    """Training labels."""
+
+    three = "three"
+    binary = "binary"
+
+
+class Split(StrEnum):
+    """Days to evaluate."""
+
+    test = "test"
+    val = "val"
+    train = "train"
+    all = "all"
+
+
+@app.command("validate")
+def validate(
+    data: Annotated[Path, typer.Option(help="Bar file (.csv / .parquet) or a directory of them.")],
+) -> None:
+    """Check bar data and print a report; exit 1 when it cannot be used as is.
+
+    Looks for missing columns, unsorted or duplicated rows, NaN / inf, prices ≤ 0, high < low
+    or open / close outside [low, high], negative volume, gaps, and symbols that start late or
+    end early, each with a count and the first rows.
+    """
+    from seqpgm.market.data import validate_bars
+
+    report = validate_bars(data)
+    typer.echo(report.format())
+    if not report.ok:
+        raise typer.Exit(code=1)
+
+
+@app.command("synth")
+def synth(
+    out: Annotated[Path, typer.Option(help="Directory for bars.parquet and sectors.csv.")],
+    sectors: Annotated[int, typer.Option(min=1, help="Number of sectors.")] = 4,
+    stocks_per_sector: Annotated[int, typer.Option(min=1, help="Stocks in each sector.")] = 6,
+    days: Annotated[int, typer.Option(min=2, help="Trading days of 240 minute bars.")] = 20,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of the generator.")] = 0,
+    overwrite: Annotated[bool, typer.Option(help="Replace a market written earlier.")] = False,
+) -> None:
+    """Write a synthetic lead-lag market: minute bars and sectors (with planted leaders)."""
+    from seqpgm.market.synthetic import write_synthetic
+
+    market = write_synthetic(
+        out,
+        overwrite=overwrite,
+        n_sectors=sectors,
+        stocks_per_sector=stocks_per_sector,
+        days=days,
+        seed=seed,
+    )
+    bars = market.bars
+    typer.echo(
+        f"wrote {out / 'bars.parquet'} ({len(bars):,} bars: {bars['symbol'].nunique()} symbols "
+        f"× {days} days × 240 minutes), {out / 'sectors.csv'} and {out / 'structure.json'}"
+    )
+    leaders = ", ".join(f"{k}: {' '.join(v)}" for k, v in market.structure.leaders.items())
+    typer.echo(f"leaders: {leaders}")
+
+
+@app.command("train")
+def train(
+    data: Annotated[Path, typer.Option(help="Bar file or directory.")],
+    out: Annotated[Path, typer.Option(help="Run directory.")],
+    model: Annotated[ModelName, typer.Option(help="Baseline to train.")] = ModelName.darnn,
+    features: Annotated[FeatureSet, typer.Option(help="Feature set.")] = FeatureSet.market,
+    epochs: Annotated[int, typer.Option(min=1, help="Training epochs.")] = 5,
+    sectors: Annotated[
+        Path | None, typer.Option(help="Sectors file symbol, sector[, weight].")
+    ] = None,
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out.")] = False,
+    lag: Annotated[int, typer.Option(min=1, help="Window length in bars.")] = 20,
+    labels: Annotated[LabelKind, typer.Option(help="Train on 3 classes or on up / not up.")] = (
+        LabelKind.three
+    ),
+    tolerance: Annotated[
+        float, typer.Option(min=0.0, help="Relative change counted as flat.")
+    ] = 0.0,
+    hidden: Annotated[
+        int | None, typer.Option(min=1, help="State size (lstm/alstm 64, darnn 128).")
+    ] = None,
+    batch_size: Annotated[int, typer.Option(min=1, help="Samples per batch.")] = 256,
+    lr: Annotated[float, typer.Option(help="Adam step size.")] = 3e-3,
+    dropout: Annotated[
+        float, typer.Option(help="Input dropout (thesis §5.6.1 uses 0.2 for MMPL).")
+    ] = 0.0,
+    val_fraction: Annotated[float, typer.Option(help="Share of days for validation.")] = 0.0,
+    test_fraction: Annotated[float, typer.Option(help="Share of days for testing.")] = 0.2,
+    seed: Annotated[int, typer.Option(min=0, help="Seed.")] = 0,
+    policy: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Load policy KEY=VALUE, repeatable: duplicates=drop, nonfinite=ffill, "
+            "gaps=ffill, early_end=drop, … (see seqpgm.market.LoadPolicy)."
+        ),
+    ] = None,
+    threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
+    progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
+) -> None:
+    """Train a baseline (table 5.2) and evaluate it on the last days."""
+    from seqpgm.market.data import LoadPolicy
+    from seqpgm.market.train import TrainConfig
+    from seqpgm.market.train import train as run_training
+
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
+    config = TrainConfig(
+        data=str(data),
+        model=model.value,
+        features=features.value,
+        sectors=None if sectors is None else str(sectors),
+        epochs=epochs,
+        lag=lag,
+        labels=labels.value,
+        tolerance=tolerance,
+        hidden=hidden,
+        dropout=dropout,
+        batch_size=batch_size,
+        lr=lr,
+        test_fraction=test_fraction,
+        val_fraction=val_fraction,
+        seed=seed,
+        policy=LoadPolicy.parse(policy).to_dict(),
+    )
+    run_training(config, out, resume=resume, echo=typer.echo, progress=progress)
+
+
+@app.command("evaluate")
+def evaluate(
+    run: Annotated[Path, typer.Option(help="Run directory written by `train`.")],
+    data: Annotated[
+        Path | None, typer.Option(help="Other bar data (default: the run's own).")
+    ] = None,
+    split: Annotated[Split, typer.Option(help="Days to evaluate.")] = Split.test,
+    out: Annotated[
+        Path | None, typer.Option(help="Output directory (default: in the run directory).")
+    ] = None,
+) -> None:
+    """Evaluate a trained run: accuracy, precision, recall, F1 (up positive), per symbol."""
+    from seqpgm.market.train import evaluate as run_evaluation
+
+    run_evaluation(run, data, split.value, out, echo=typer.echo)
+
+
+def run_market_demo(out: Path, epochs: int = 2) -> dict:
+    """Synthesise a small lead-lag market, train an LSTM briefly, print a summary.
+
+    Writes ``out/data`` (the market) and ``out/run`` (the run directory), replacing earlier
+    demo outputs; takes a few seconds.
+    """
+    from seqpgm.market.synthetic import write_synthetic
+    from seqpgm.market.train import RUN_FILES, TrainConfig
+    from seqpgm.market.train import train as run_training
+
+    data = out / "data"
+    write_synthetic(data, overwrite=True, n_sectors=2, stocks_per_sector=4, days=5, seed=0)
+    typer.echo(f"synthetic market: 2 sectors × 4 stocks × 5 days of minute bars in {data}")
+    run = out / "run"
+    for name in RUN_FILES:  # the demo's own outputs are replaced on every demo, nothing else
+        (run / name).unlink(missing_ok=True)
+    config = TrainConfig(
+        data=str(data / "bars.parquet"),
+        sectors=str(data / "sectors.csv"),
+        model="lstm",
+        features="market",
+        epochs=epochs,
+    )
+    return run_training(config, run, echo=typer.echo, progress=False)

@@ -1,0 +1,806 @@
+"""Training and evaluation runs of the baselines: run directories, checkpoints, resume.
+
+A run directory holds
+
+``config.json``
+    The :class:`TrainConfig`, the data it saw (symbols, features, days per split, sample counts,
+    a fingerprint, what loading changed) and the model.
+``checkpoint.pt``
+    Written atomically after every epoch; ``torch.load(..., weights_only=True)`` reads it:
+    model and optimiser state, epochs done, history, scaler statistics, and the best
+    validation weights when there is a validation part.
+``curves.csv``, ``curves.png``
+    Loss and accuracy per epoch.
+``predictions.parquet``
+    One row per test sample: symbol, the bar predicted, label, prediction, probabilities.
+``metrics.json``
+    Accuracy, precision, recall and F1 with 'up' positive, pooled over all symbols of the test
+    split (table 5.2), and per symbol (and per sector with a sectors file).
+
+Runs are pure functions of the config and seed on CPU: the shuffle and dropout of epoch e are
+seeded by (seed, e), so a run resumed after epoch k ends bit-identical to one that was not
+stopped. The caller's global torch RNG is left as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from torch import nn
+
+from seqpgm import __version__
+from seqpgm._util.io import atomic_write, output_dir, write_json
+from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.market.data import (
+    LABELS,
+    SPLITS,
+    Bars,
+    LoadPolicy,
+    MarketDataset,
+    Scaler,
+    Sectors,
+    load_bars,
+    make_dataset,
+    read_sectors,
+)
+from seqpgm.market.indicators import FEATURE_SETS
+from seqpgm.market.metrics import binary_metrics, grouped_metrics
+from seqpgm.market.models import DEFAULT_HIDDEN, MODELS, build_model
+
+__all__ = ["RUN_FILES", "Run", "TrainConfig", "evaluate", "load_run", "predict_proba", "train"]
+
+RUN_FILES = (
+    "config.json",
+    "checkpoint.pt",
+    "curves.csv",
+    "curves.png",
+    "predictions.parquet",
+    "metrics.json",
+)
+_FORMAT = "seqpgm.market.checkpoint/1"
+_CHECKPOINT_KEYS = {
+    "epoch", "model", "optimizer", "history", "best", "best_epoch", "best_score", "scaler",
+}  # fmt: skip
+_LABEL_KINDS = ("three", "binary")
+Echo = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on.
+
+    Attributes
+    ----------
+    data : str
+        Bar file or directory (see :func:`~seqpgm.market.load_bars`).
+    model : {'lstm', 'alstm', 'darnn'}
+    features : {'market', 'indicator'}
+    sectors : str, optional
+        Sectors file: checked, recorded, and used for per-sector metrics.
+    epochs : int
+    lag : int
+        Window length (thesis: 20).
+    labels : {'three', 'binary'}
+        Train on down / flat / up (the thesis' stage 1, §5.6.1) or on up / not up.
+    tolerance : float
+        Relative change of the close counted as flat.
+    hidden : int, optional
+        State size (default per model: :data:`~seqpgm.market.models.DEFAULT_HIDDEN`).
+    dropout, grad_clip : float
+        Input dropout (MMPL in §5.6.1: 0.2; the baselines train better without, see
+        docs/deviations.md) and the gradient-norm clip (§5.6.1: 5.0).
+    batch_size : int
+    lr, weight_decay : float
+        Adam's step size (the thesis gives none) and L2 penalty.
+    test_fraction, val_fraction : float
+        Days kept for testing (thesis 0.2) and for validation (0: none; otherwise the epoch
+        with the best validation accuracy is the one evaluated).
+    seed : int
+    policy : dict of str to str
+        :class:`~seqpgm.market.LoadPolicy` settings; the ones not given take their defaults.
+    """
+
+    data: str
+    model: str = "darnn"
+    features: str = "market"
+    sectors: str | None = None
+    epochs: int = 5
+    lag: int = 20
+    labels: str = "three"
+    tolerance: float = 0.0
+    hidden: int | None = None
+    dropout: float = 0.0
+    grad_clip: float = 5.0
+    batch_size: int = 256
+    lr: float = 3e-3
+    weight_decay: float = 0.0
+    test_fraction: float = 0.2
+    val_fraction: float = 0.0
+    seed: int = 0
+    policy: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        choices = {"model": MODELS, "features": FEATURE_SETS, "labels": _LABEL_KINDS}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ConfigError(
+                    f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}"
+                )
+        for name in ("epochs", "lag", "batch_size"):
+            _positive_int(getattr(self, name), name)
+        if self.hidden is not None:
+            _positive_int(self.hidden, "hidden")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"seed must be an integer ≥ 0, got {self.seed!r}")
+        _number(self.lr, "lr", low=0.0, strict=True)
+        _number(self.weight_decay, "weight_decay", low=0.0)
+        _number(self.grad_clip, "grad_clip", low=0.0, strict=True)
+        _number(self.tolerance, "tolerance", low=0.0)
+        _number(self.dropout, "dropout", low=0.0, high=1.0)
+        # Every policy spelled out, so that configs compare equal when they mean the same.
+        object.__setattr__(self, "policy", LoadPolicy.parse(self.policy).to_dict())
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values, for JSON."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any], where: str = "config") -> TrainConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are a ConfigError."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}")
+        try:
+            return cls(**values)
+        except TypeError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+
+    @property
+    def n_classes(self) -> int:
+        """3 for three-class labels, 2 for binary."""
+        return 3 if self.labels == "three" else 2
+
+    @property
+    def up_class(self) -> int:
+        """Index of the 'up' logit."""
+        return self.n_classes - 1
+
+
+def _positive_int(value: Any, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+
+
+def _number(
+    value: Any, name: str, low: float, high: float | None = None, strict: bool = False
+) -> None:
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value)
+    ok = ok and (value > low if strict else value >= low) and (high is None or value < high)
+    if not ok:
+        bound = f"{'>' if strict else '≥'} {low:g}" + (f" and < {high:g}" if high else "")
+        raise ConfigError(f"{name} must be a number {bound}, got {value!r}")
+
+
+# ---------------------------------------------------------------------------------------------
+# data and model
+
+
+def _prepare(
+    config: TrainConfig, data: str, echo: Echo, scaler: Scaler | None = None
+) -> tuple[Bars, MarketDataset]:
+    bars = load_bars(data, LoadPolicy.parse(config.policy))
+    for line in bars.actions:
+        echo(f"loading: {line}")
+    dataset = make_dataset(
+        bars,
+        config.features,
+        lag=config.lag,
+        tolerance=config.tolerance,
+        test_fraction=config.test_fraction,
+        val_fraction=config.val_fraction,
+        scaler=scaler,
+    )
+    for line in dataset.notes:
+        echo(line)
+    return bars, dataset
+
+
+def _model(config: TrainConfig, dataset: MarketDataset) -> nn.Module:
+    return build_model(
+        config.model,
+        len(dataset.feature_names),
+        dataset.target_index,
+        config.lag,
+        config.n_classes,
+        config.hidden,
+        config.dropout,
+    )
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.SeedSequence(list(parts)).generate_state(1, dtype=np.uint64)[0] >> 1)
+
+
+class _Windows:
+    """Batches of windows gathered from the feature rows (torch views of the dataset)."""
+
+    def __init__(self, dataset: MarketDataset, labels: np.ndarray):
+        self.features = torch.from_numpy(dataset.features)
+        self.ends = torch.from_numpy(dataset.ends)
+        self.labels = torch.from_numpy(labels.astype(np.int64))
+        self.offsets = torch.arange(1 - dataset.lag, 1)
+
+    def batch(self, samples: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = self.features[self.ends[samples].unsqueeze(1) + self.offsets]
+        return x, self.labels[samples]
+
+
+def predict_proba(
+    model: nn.Module, dataset: MarketDataset, samples: np.ndarray, batch_size: int = 2048
+) -> np.ndarray:
+    """Class probabilities (N, n_classes) of ``samples`` (N,), in evaluation mode."""
+    windows = _Windows(dataset, dataset.label3)
+    order = torch.from_numpy(np.asarray(samples, dtype=np.int64))
+    out = []
+    model.eval()
+    with torch.no_grad():
+        for start in range(0, order.numel(), batch_size):
+            x, _ = windows.batch(order[start : start + batch_size])
+            out.append(torch.softmax(model(x), dim=1))
+    if not out:
+        return np.zeros((0, 0), dtype=np.float32)
+    return torch.cat(out).numpy()
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoints and the run directory
+
+
+def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    atomic_write(path, lambda tmp: torch.save(state, tmp))
+
+
+def _load_checkpoint(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise DataError(f"{path.parent} holds no checkpoint.pt: the run has no finished epoch")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, …
+        raise DataError(
+            f"checkpoint {path} cannot be read ({type(exc).__name__}: {str(exc)[:200]}); "
+            "it is truncated, corrupt, or not a seqpgm market checkpoint"
+        ) from None
+    if not isinstance(state, dict) or state.get("format") != _FORMAT:
+        raise DataError(f"{path} is not a seqpgm market checkpoint (format {_FORMAT})")
+    missing = sorted(_CHECKPOINT_KEYS - set(state))
+    if missing:
+        raise DataError(f"checkpoint {path} lacks {', '.join(missing)}")
+    return state
+
+
+def _restore(module: Any, weights: Any, path: Path, what: str) -> None:
+    """``load_state_dict`` with a clear error for weights that do not fit."""
+    try:
+        module.load_state_dict(weights)
+    except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DataError(f"the {what} in {path} does not fit this run: {first}") from None
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise DataError(f"cannot read {path}: {exc.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path} is not valid JSON: {exc}") from None
+
+
+def _run_config(run: Path) -> tuple[TrainConfig, dict[str, Any]]:
+    if not run.is_dir():
+        raise InputError(f"--run {run} is not a directory")
+    path = run / "config.json"
+    if not path.is_file():
+        raise DataError(f"{run} is not a run directory: it holds no config.json")
+    saved = _read_json(path)
+    if not isinstance(saved, dict) or "config" not in saved or "data" not in saved:
+        raise DataError(f"{path} is not the config.json of a seqpgm market run")
+    return TrainConfig.from_dict(saved["config"], where=str(path)), saved
+
+
+def _check_resumable(config: TrainConfig, saved: TrainConfig, run: Path) -> None:
+    ours, theirs = config.to_dict(), saved.to_dict()
+    ours.pop("epochs")
+    theirs.pop("epochs")
+    differ = [k for k in ours if ours[k] != theirs[k]]
+    if differ:
+        shown = "; ".join(f"{k}: saved {theirs[k]!r}, given {ours[k]!r}" for k in differ)
+        raise ConfigError(
+            f"cannot resume {run} with different settings ({shown}); only --epochs may change"
+        )
+
+
+def _describe_data(dataset: MarketDataset, bars: Bars) -> dict[str, Any]:
+    days = {}
+    for code, name in enumerate(SPLITS):
+        chosen = dataset.days[dataset.day_split == code]
+        if chosen.size:
+            days[name] = [str(chosen[0])[:10], str(chosen[-1])[:10], int(chosen.size)]
+    return {
+        "source": bars.source,
+        "frequency": dataset.frequency,
+        "symbols": list(dataset.symbols),
+        "feature_names": list(dataset.feature_names),
+        "target_index": dataset.target_index,
+        "samples": dataset.counts(),
+        "days": days,
+        "fingerprint": dataset.fingerprint(),
+        "load_actions": list(bars.actions),
+        "notes": list(dataset.notes),
+    }
+
+
+@dataclass
+class _State:
+    """Training state carried from epoch to epoch (and through checkpoints)."""
+
+    epoch: int = 0
+    history: list[dict[str, float]] = field(default_factory=list)
+    best: dict[str, torch.Tensor] | None = None
+    best_epoch: int | None = None
+    best_score: float = -1.0
+
+
+def _checkpoint(model: nn.Module, optimizer, state: _State, scaler: Scaler) -> dict[str, Any]:
+    return {
+        "format": _FORMAT,
+        "epoch": state.epoch,
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "history": state.history,
+        "best": state.best,
+        "best_epoch": state.best_epoch,
+        "best_score": state.best_score,
+        "scaler": scaler.state(),
+    }
+
+
+def _write_curves(path: Path, history: list[dict[str, float]]) -> None:
+    frame = pd.DataFrame(history)
+    atomic_write(path, lambda tmp: frame.to_csv(tmp, index=False))
+
+
+# ---------------------------------------------------------------------------------------------
+# training
+
+
+def _train_epoch(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    windows: _Windows,
+    train_idx: torch.Tensor,
+    config: TrainConfig,
+    epoch: int,
+    progress: bool,
+) -> tuple[float, float]:
+    from tqdm import tqdm
+
+    model.train()
+    torch.manual_seed(_seed(config.seed, epoch, 1))  # the dropout masks of this epoch
+    order = train_idx[torch.randperm(train_idx.numel(), generator=_generator(config.seed, epoch))]
+    total_loss, correct = 0.0, 0
+    starts = range(0, order.numel(), config.batch_size)
+    bar = tqdm(
+        starts,
+        desc=f"epoch {epoch + 1}/{config.epochs}",
+        unit="batch",
+        leave=False,
+        disable=None if progress else True,
+        file=sys.stderr,
+    )
+    for start in bar:
+        x, y = windows.batch(order[start : start + config.batch_size])
+        logits = model(x)
+        loss = nn.functional.cross_entropy(logits, y)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        optimizer.step()
+        total_loss += float(loss.detach()) * y.numel()
+        correct += int((logits.detach().argmax(1) == y).sum())
+    n = max(1, order.numel())
+    return total_loss / n, correct / n
+
+
+def _generator(seed: int, epoch: int) -> torch.Generator:
+    return torch.Generator().manual_seed(_seed(seed, epoch, 0))
+
+
+def _evaluate_split(
+    model: nn.Module, dataset: MarketDataset, samples: np.ndarray, config: TrainConfig
+) -> tuple[float, float]:
+    probs = predict_proba(model, dataset, samples)
+    labels = dataset.labels(config.labels)[samples]
+    picked = np.clip(probs[np.arange(labels.size), labels], 1e-12, None)
+    return float(-np.log(picked).mean()), float((probs.argmax(1) == labels).mean())
+
+
+def _start(
+    config: TrainConfig, run: Path, resume: bool, echo: Echo
+) -> tuple[dict[str, Any] | None, bool]:
+    """Refuse to clobber an earlier run; returns the saved config.json when resuming."""
+    taken = [f for f in RUN_FILES if (run / f).exists()] if run.is_dir() else []
+    if not taken:
+        if resume:
+            echo(f"nothing to resume in {run}: starting a new run")
+        return None, False
+    if not resume:
+        raise InputError(
+            f"--out {run} already holds a run ({', '.join(taken)}); pass --resume to continue "
+            "it, or choose another directory"
+        )
+    saved_config, saved = _run_config(run)
+    _check_resumable(config, saved_config, run)
+    return saved, True
+
+
+def train(
+    config: TrainConfig,
+    out: str | os.PathLike[str],
+    resume: bool = False,
+    echo: Echo = print,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train a baseline and evaluate it on the test days; write the run directory ``out``.
+
+    Parameters
+    ----------
+    config : TrainConfig
+    out : path-like
+        Run directory. One that holds another run is refused unless ``resume``.
+    resume : bool
+        Continue the run in ``out`` from its last checkpoint (the settings must match, but
+        ``epochs`` may grow); with nothing there, start a new run.
+    echo : callable
+        Where progress lines go.
+    progress : bool
+        Show a progress bar per epoch (on a terminal).
+
+    Returns
+    -------
+    dict
+        The contents of ``metrics.json``.
+
+    Raises
+    ------
+    SeqpgmError
+        For bad settings or data, a run directory holding another run, settings or data that
+        differ from those of the run resumed, or an unreadable checkpoint. Nothing saved is
+        lost: files are replaced atomically, and only after the data have been checked.
+    """
+    run = Path(out)
+    if run.exists() and not run.is_dir():
+        raise InputError(f"--out {run} exists and is not a directory")
+    saved, resuming = _start(config, run, resume, echo)
+    bars, dataset = _prepare(config, config.data, echo)
+    sectors = read_sectors(config.sectors, dataset.symbols) if config.sectors else None
+    if sectors is not None:
+        echo(sectors.describe())
+    described = _describe_data(dataset, bars)
+    if resuming and saved is not None and saved["data"]["fingerprint"] != described["fingerprint"]:
+        raise DataError(
+            f"the data at {config.data} differ from those the run in {run} was trained on; "
+            "start a new run to train on them"
+        )
+    train_idx = dataset.indices("train")
+    if train_idx.size == 0:
+        raise DataError(f"{config.data}: no training samples (every window is in the test days)")
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(config.seed)
+        model = _model(config, dataset)
+        optimizer = torch.optim.Adam(
+            model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+        )
+        state = _State()
+        if resuming and not (run / "checkpoint.pt").exists():
+            echo(f"{run} has no finished epoch: starting from the first")
+        elif resuming:
+            path = run / "checkpoint.pt"
+            checkpoint = _load_checkpoint(path)
+            if checkpoint["epoch"] > config.epochs:
+                raise ConfigError(
+                    f"the run in {run} has done {checkpoint['epoch']} epochs already; "
+                    f"--epochs must be at least that, got {config.epochs}"
+                )
+            _restore(model, checkpoint["model"], path, "model")
+            _restore(optimizer, checkpoint["optimizer"], path, "optimizer state")
+            state = _State(
+                checkpoint["epoch"],
+                list(checkpoint["history"]),
+                checkpoint["best"],
+                checkpoint["best_epoch"],
+                checkpoint["best_score"],
+            )
+            echo(f"resuming {run} after epoch {state.epoch}")
+        output_dir(run)
+        write_json(run / "config.json", _config_json(config, described, model, sectors))
+        n_params = sum(p.numel() for p in model.parameters())
+        counts = dataset.counts()
+        echo(
+            f"{config.model} on {config.features} features ({len(dataset.feature_names)}): "
+            f"{n_params:,} parameters; samples train {counts['train']:,}, val {counts['val']:,}, "
+            f"test {counts['test']:,}"
+        )
+        _fit(model, optimizer, state, dataset, config, run, progress, echo)
+    return _finish(model, state, dataset, config, run, sectors, echo)
+
+
+def _config_json(
+    config: TrainConfig, data: dict[str, Any], model: nn.Module, sectors: Sectors | None
+) -> dict[str, Any]:
+    return {
+        "seqpgm_version": __version__,
+        "config": config.to_dict(),
+        "data": data,
+        "model": {
+            "class": type(model).__name__,
+            "hidden": config.hidden or DEFAULT_HIDDEN[config.model],
+            "n_classes": config.n_classes,
+            "parameters": int(sum(p.numel() for p in model.parameters())),
+        },
+        "sectors": None
+        if sectors is None
+        else {
+            "source": sectors.source,
+            "names": list(sectors.names),
+            "unassigned": list(sectors.unassigned),
+            "unknown": list(sectors.unknown),
+        },
+    }
+
+
+def _fit(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    state: _State,
+    dataset: MarketDataset,
+    config: TrainConfig,
+    run: Path,
+    progress: bool,
+    echo: Echo,
+) -> None:
+    windows = _Windows(dataset, dataset.labels(config.labels))
+    train_idx = torch.from_numpy(dataset.indices("train"))
+    val_idx = dataset.indices("val")
+    for epoch in range(state.epoch, config.epochs):
+        began = time.perf_counter()
+        loss, accuracy = _train_epoch(model, optimizer, windows, train_idx, config, epoch, progress)
+        seconds = time.perf_counter() - began
+        row = {
+            "epoch": epoch + 1,
+            "train_loss": loss,
+            "train_accuracy": accuracy,
+            "seconds": seconds,
+            "samples_per_second": train_idx.numel() / seconds,
+        }
+        line = f"epoch {epoch + 1}/{config.epochs}: train loss {loss:.4f}, accuracy {accuracy:.2%}"
+        if val_idx.size:
+            row["val_loss"], row["val_accuracy"] = _evaluate_split(model, dataset, val_idx, config)
+            line += f" | val loss {row['val_loss']:.4f}, accuracy {row['val_accuracy']:.2%}"
+            if row["val_accuracy"] > state.best_score:
+                state.best_score = row["val_accuracy"]
+                state.best_epoch = epoch + 1
+                state.best = {k: v.clone() for k, v in model.state_dict().items()}
+        echo(f"{line} | {seconds:.1f} s ({row['samples_per_second']:,.0f} samples/s)")
+        state.epoch = epoch + 1
+        state.history.append(row)
+        _save_checkpoint(
+            run / "checkpoint.pt", _checkpoint(model, optimizer, state, dataset.scaler)
+        )
+        _write_curves(run / "curves.csv", state.history)
+
+
+def _finish(
+    model: nn.Module,
+    state: _State,
+    dataset: MarketDataset,
+    config: TrainConfig,
+    run: Path,
+    sectors: Sectors | None,
+    echo: Echo,
+) -> dict[str, Any]:
+    from seqpgm.market.plots import save_curves
+
+    if state.history:
+        save_curves(run / "curves.png", state.history, f"{config.model}, {config.features}")
+    if state.best is not None:
+        model.load_state_dict(state.best)
+        echo(f"evaluating the weights of epoch {state.best_epoch} (best validation accuracy)")
+    metrics = _score(model, dataset, config, "test", run, sectors)
+    metrics["epoch_evaluated"] = state.best_epoch or state.epoch
+    write_json(run / "metrics.json", metrics)
+    echo(_summary(metrics))
+    echo(f"wrote {run}")
+    return metrics
+
+
+def _score(
+    model: nn.Module,
+    dataset: MarketDataset,
+    config: TrainConfig,
+    split: str,
+    out: Path,
+    sectors: Sectors | None,
+) -> dict[str, Any]:
+    """Predict ``split``, write predictions.parquet into ``out``, return the metrics."""
+    samples = dataset.indices(split)
+    if samples.size == 0:
+        raise DataError(f"the {split} split of the data holds no samples")
+    probs = predict_proba(model, dataset, samples)
+    pred_class = probs.argmax(1)
+    label3 = dataset.label3[samples]
+    label_up = label3 == 2
+    pred_up = pred_class == config.up_class
+    codes = dataset.sample_symbols(samples)
+    symbols = np.asarray(dataset.symbols, dtype=object)
+    table = pd.DataFrame(
+        {
+            "symbol": symbols[codes].astype(str),
+            "timestamp": dataset.target_times(samples),
+            "window_end": dataset.timestamps[dataset.ends[samples]],
+            "split": split if split != "all" else np.asarray(SPLITS)[dataset.split[samples]],
+            "label3": np.asarray(LABELS)[label3],
+            "label": label_up.astype(np.int8),
+            "pred": pred_up.astype(np.int8),
+            "prob_up": probs[:, config.up_class],
+        }
+    )
+    if config.n_classes == 3:
+        table["pred3"] = np.asarray(LABELS)[pred_class]
+        table["prob_down"], table["prob_flat"] = probs[:, 0], probs[:, 1]
+    atomic_write(out / "predictions.parquet", lambda tmp: table.to_parquet(tmp, index=False))
+    metrics: dict[str, Any] = {"split": split, **binary_metrics(label_up, pred_up)}
+    if config.n_classes == 3:
+        metrics["accuracy_3class"] = float((pred_class == label3).mean())
+    metrics["model"] = config.model
+    metrics["features"] = config.features
+    metrics["per_symbol"] = grouped_metrics(label_up, pred_up, codes, dataset.symbols)
+    if sectors is not None:
+        metrics["per_sector"] = _sector_metrics(label_up, pred_up, codes, dataset, sectors)
+    return metrics
+
+
+def _sector_metrics(
+    label_up: np.ndarray,
+    pred_up: np.ndarray,
+    codes: np.ndarray,
+    dataset: MarketDataset,
+    sectors: Sectors,
+) -> dict[str, dict[str, float | int]]:
+    lookup = {s: i for i, s in enumerate(dataset.symbols)}
+    out = {}
+    for name, members in zip(sectors.names, sectors.members, strict=True):
+        chosen = np.isin(codes, [lookup[s] for s in members if s in lookup])
+        if chosen.any():
+            out[name] = binary_metrics(label_up[chosen], pred_up[chosen])
+    return out
+
+
+def _summary(metrics: dict[str, Any]) -> str:
+    return (
+        f"{metrics['split']}: accuracy {metrics['accuracy']:.2%}, precision "
+        f"{metrics['precision']:.2%}, recall {metrics['recall']:.2%}, F1 {metrics['f1']:.2%} "
+        f"over {metrics['n']:,} samples (up {metrics['up_rate']:.1%}, predicted up "
+        f"{metrics['predicted_up_rate']:.1%})"
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# loading and evaluating runs
+
+
+@dataclass(frozen=True)
+class Run:
+    """A trained run, loaded back: its config, model (evaluation mode) and scaler."""
+
+    path: Path
+    config: TrainConfig
+    model: nn.Module
+    scaler: Scaler
+    epoch: int
+    epoch_evaluated: int
+    saved: dict[str, Any]
+
+
+def load_run(run: str | os.PathLike[str]) -> Run:
+    """Load the config, scaler and model of a run directory (the best validation weights when
+    the run had a validation part, else the last epoch's).
+
+    Raises
+    ------
+    DataError
+        When ``run`` holds no run, or its config or checkpoint cannot be read or do not match.
+    """
+    path = Path(run)
+    config, saved = _run_config(path)
+    checkpoint = _load_checkpoint(path / "checkpoint.pt")
+    try:
+        scaler = Scaler.from_state(checkpoint["scaler"])
+        n_features, target = len(saved["data"]["feature_names"]), int(saved["data"]["target_index"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(f"{path}: config.json or checkpoint.pt is incomplete ({exc!r})") from None
+    with torch.random.fork_rng(devices=[]):
+        model = build_model(
+            config.model,
+            n_features,
+            target,
+            config.lag,
+            config.n_classes,
+            config.hidden,
+            config.dropout,
+        )
+    weights = checkpoint["best"] if checkpoint["best"] is not None else checkpoint["model"]
+    _restore(model, weights, path / "checkpoint.pt", "model")
+    model.eval()
+    epoch = int(checkpoint["epoch"])
+    return Run(path, config, model, scaler, epoch, checkpoint["best_epoch"] or epoch, saved)
+
+
+def evaluate(
+    run: str | os.PathLike[str],
+    data: str | os.PathLike[str] | None = None,
+    split: str = "test",
+    out: str | os.PathLike[str] | None = None,
+    echo: Echo = print,
+) -> dict[str, Any]:
+    """Evaluate a trained run; write ``metrics.json`` and ``predictions.parquet``.
+
+    Parameters
+    ----------
+    run : path-like
+        Run directory written by :func:`train`.
+    data : path-like, optional
+        Other bar data with the same features and (a subset of the) symbols; the run's own
+        data when omitted. They are scaled with the run's training statistics.
+    split : {'test', 'val', 'train', 'all'}
+        The days to evaluate, split as in training.
+    out : path-like, optional
+        Where to write; default the run directory for its own data and test split (the
+        numbers training wrote), otherwise ``RUN/eval-<data name>-<split>``.
+
+    Returns
+    -------
+    dict
+        The metrics written.
+    """
+    loaded = load_run(run)
+    config = loaded.config
+    source = str(data) if data is not None else config.data
+    _, dataset = _prepare(config, source, echo, scaler=loaded.scaler)
+    if data is None and dataset.fingerprint() != loaded.saved["data"]["fingerprint"]:
+        echo(f"note: the data at {source} changed since the run was trained")
+    sectors = read_sectors(config.sectors, dataset.symbols) if config.sectors else None
+    if out is None:
+        own = data is None and split == "test"
+        out = loaded.path if own else loaded.path / f"eval-{Path(source).stem}-{split}"
+    target = output_dir(out)
+    metrics = _score(loaded.model, dataset, config, split, target, sectors)
+    metrics["epoch_evaluated"] = loaded.epoch_evaluated
+    metrics["data"] = source
+    write_json(target / "metrics.json", metrics)
+    echo(_summary(metrics))
+    echo(f"wrote {target / 'metrics.json'} and predictions.parquet")
+    return metrics

@@ -1,0 +1,105 @@
+"""No look-ahead: what a sample sees and what training learns never depend on later data."""
+
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from seqpgm.market.data import Bars, load_bars, make_dataset
+from seqpgm.market.train import TrainConfig, train
+from tests.market import tiny_bars, write_bars
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def intraday(tmp_path_factory):
+    path = tmp_path_factory.mktemp("look") / "bars.parquet"
+    return load_bars(write_bars(tiny_bars(days=5), path))
+
+
+@pytest.fixture(scope="module")
+def daily(tmp_path_factory):
+    path = tmp_path_factory.mktemp("look") / "daily.parquet"
+    return load_bars(write_bars(tiny_bars(days=80, bars_per_day=1), path))
+
+
+def _perturbed(bars: Bars, changed: np.ndarray, seed: int = 1) -> Bars:
+    """The same bars with every row in ``changed`` given other (still valid) values."""
+    rng = np.random.default_rng(seed)
+    frame = bars.frame.copy()
+    n = int(changed.sum())
+    factor = rng.uniform(0.8, 1.25, n)
+    for column in ("open", "high", "low", "close"):
+        frame.loc[changed, column] = frame.loc[changed, column].to_numpy() * factor
+    for column in ("volume", "amount"):
+        frame.loc[changed, column] = frame.loc[changed, column].to_numpy() * rng.uniform(0.5, 2, n)
+    return dataclasses.replace(bars, frame=frame)
+
+
+def _cuts(bars: Bars) -> list[pd.Timestamp]:
+    stamps = np.unique(bars.frame["timestamp"].to_numpy())
+    return [pd.Timestamp(stamps[int(q * (stamps.size - 1))]) for q in (0.1, 0.45, 0.5, 0.77, 0.9)]
+
+
+@pytest.mark.parametrize("features", ["market", "indicator"])
+@pytest.mark.parametrize("which", ["intraday", "daily"])
+def test_later_data_change_neither_features_nor_labels(request, which, features):
+    bars = request.getfixturevalue(which)
+    lag = 20 if which == "intraday" else 5
+    base = make_dataset(bars, features, lag=lag)
+    checked = 0
+    for cut in _cuts(bars):
+        later = bars.frame["timestamp"].to_numpy() > cut.to_datetime64()
+        # The base scaler is kept: refitting it is the training-period question of the next test.
+        other = make_dataset(_perturbed(bars, later), features, lag=lag, scaler=base.scaler)
+        np.testing.assert_array_equal(other.ends, base.ends)
+        seen = np.flatnonzero(base.target_times() <= cut.to_datetime64())
+        if seen.size == 0:
+            continue  # the cut falls in the warm-up
+        checked += 1
+        np.testing.assert_array_equal(other.windows(seen), base.windows(seen))
+        np.testing.assert_array_equal(other.label3[seen], base.label3[seen])
+        # ... while the data after the cut did change what later samples see
+        unseen = np.flatnonzero(base.target_times() > cut.to_datetime64())
+        assert not np.array_equal(other.label3[unseen], base.label3[unseen])
+    assert checked >= 3
+
+
+@pytest.mark.parametrize("features", ["market", "indicator"])
+def test_test_period_data_change_nothing_learned(intraday, tmp_path, features):
+    base = make_dataset(intraday, features, lag=20)
+    test_days = base.days[base.day_split == 2].astype("datetime64[D]")
+    in_test = np.isin(intraday.frame["timestamp"].to_numpy().astype("datetime64[D]"), test_days)
+    changed = _perturbed(intraday, in_test)
+    other = make_dataset(changed, features, lag=20)
+    np.testing.assert_array_equal(other.scaler.mean, base.scaler.mean)
+    np.testing.assert_array_equal(other.scaler.std, base.scaler.std)
+    train_idx = base.indices("train")
+    np.testing.assert_array_equal(other.indices("train"), train_idx)
+    np.testing.assert_array_equal(other.windows(train_idx), base.windows(train_idx))
+    np.testing.assert_array_equal(other.label3[train_idx], base.label3[train_idx])
+    assert not np.array_equal(
+        other.windows(base.indices("test")), base.windows(base.indices("test"))
+    )
+
+    # Training on either gives bit-identical weights.
+    paths = []
+    for name, bars in (("base", intraday), ("changed", changed)):
+        data = write_bars(bars.frame, tmp_path / f"{name}.parquet")
+        config = TrainConfig(
+            data=str(data), model="lstm", features=features, epochs=1, lag=20, hidden=8
+        )
+        train(config, tmp_path / f"run-{name}", echo=lambda line: None, progress=False)
+        paths.append(tmp_path / f"run-{name}" / "checkpoint.pt")
+    first, second = (torch.load(p, weights_only=True)["model"] for p in paths)
+    for key in first:
+        assert torch.equal(first[key], second[key]), key

@@ -1,0 +1,142 @@
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from seqpgm.errors import InputError
+from seqpgm.market._cli import app
+from seqpgm.market.data import load_bars, read_sectors, validate_bars
+from seqpgm.market.synthetic import synthesize, write_synthetic
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def market():
+    return synthesize(n_sectors=3, stocks_per_sector=4, days=6, seed=3)
+
+
+def test_layout_and_determinism(market):
+    bars = market.bars
+    assert list(bars.columns) == [
+        "symbol",
+        "timestamp",
+        "open",
+        "high",
+        "low",
+        "close",
+        "volume",
+        "amount",
+    ]
+    assert len(bars) == 12 * 6 * 240
+    stamps = bars.loc[bars["symbol"] == "S0_00", "timestamp"]
+    assert (
+        str(stamps.iloc[0]) == "2015-01-05 09:31:00"
+        and str(stamps.iloc[119]) == "2015-01-05 11:30:00"
+    )
+    assert (
+        str(stamps.iloc[120]) == "2015-01-05 13:01:00"
+        and str(stamps.iloc[239]) == "2015-01-05 15:00:00"
+    )
+    again = synthesize(n_sectors=3, stocks_per_sector=4, days=6, seed=3)
+    pd.testing.assert_frame_equal(again.bars, bars)
+    other = synthesize(n_sectors=3, stocks_per_sector=4, days=6, seed=4)
+    assert not other.bars["close"].equals(bars["close"])
+
+
+def test_bars_are_valid_with_flat_bars(tmp_path, market):
+    path = tmp_path / "bars.parquet"
+    market.bars.to_parquet(path)
+    assert validate_bars(path).ok
+    close = market.bars["close"].to_numpy().reshape(12, -1)
+    flat = np.diff(close, axis=1) == 0
+    assert 0.01 < flat.mean() < 0.1
+    assert (market.bars["volume"] == 0).any()  # bars without trade
+
+
+def test_planted_structure(market):
+    s = market.structure
+    assert s.symbols == tuple(market.sectors["symbol"])
+    for sector, leaders in s.leaders.items():
+        members = [i for i, x in enumerate(s.sector) if x == sector]
+        weights = s.weight[members]
+        assert weights.sum() == pytest.approx(1.0)
+        top = s.symbols[members[int(np.argmax(weights))]]
+        assert top in leaders and all(s.delay[s.symbols.index(x)] == 0 for x in leaders)
+        assert (np.diff(s.delay[members]) >= 0).all()  # lower weight, longer delay
+        assert s.delay[members].max() >= 1
+
+
+def _returns(market):
+    n = len(market.structure.symbols)
+    close = market.bars["close"].to_numpy().reshape(n, -1).T
+    return np.diff(np.log(close), axis=0)  # (T − 1, N): returns[t] moves bar t to t + 1
+
+
+def test_a_model_that_uses_the_sectors_wins(market):
+    """Least squares on the last 3 returns of the stock alone, against the same plus its
+    sector leaders' last 3 returns; fitted on the first 80 % of bars, scored on the rest."""
+    s = market.structure
+    r = _returns(market)
+    lags = 3
+    t = np.arange(lags, r.shape[0] - 1)
+    split = int(0.8 * t.size)
+    own_scores, sector_scores = [], []
+    for i in range(len(s.symbols)):
+        if s.delay[i] == 0:
+            continue
+        leaders = [s.symbols.index(x) for x in s.leaders[s.sector[i]]]
+        own = np.stack([r[t - k, i] for k in range(lags)], axis=1)
+        lead = np.stack([r[t - k, j] for k in range(lags) for j in leaders], axis=1)
+        target = r[t + 1, i]
+        for features, scores in ((own, own_scores), (np.hstack([own, lead]), sector_scores)):
+            x = np.hstack([features, np.ones((t.size, 1))])
+            coef, *_ = np.linalg.lstsq(x[:split], target[:split], rcond=None)
+            moved = target[split:] != 0
+            hit = np.sign(x[split:] @ coef) == np.sign(target[split:])
+            scores.append(hit[moved].mean())
+    assert np.mean(sector_scores) > np.mean(own_scores) + 0.08, (sector_scores, own_scores)
+    assert np.mean(sector_scores) > 0.62
+
+
+def test_daily_bars_and_bad_options():
+    daily = synthesize(n_sectors=1, stocks_per_sector=2, days=10, bars_per_day=1).bars
+    assert len(daily) == 20 and (daily["timestamp"].dt.hour == 0).all()
+    for kwargs in ({"days": 1}, {"n_sectors": 0}, {"bars_per_day": 241}, {"phi": 1.0}):
+        with pytest.raises(InputError):
+            synthesize(**kwargs)
+
+
+def test_write_and_read_back(tmp_path):
+    market = write_synthetic(tmp_path, n_sectors=2, stocks_per_sector=2, days=2)
+    bars = load_bars(tmp_path / "bars.parquet")
+    assert bars.frequency == "intraday" and bars.symbols == tuple(sorted(market.structure.symbols))
+    sectors = read_sectors(tmp_path / "sectors.csv", bars.symbols)
+    assert sectors.names == ("S0", "S1") and not sectors.unassigned
+    structure = json.loads((tmp_path / "structure.json").read_text())
+    assert structure["delay"] == market.structure.delay.tolist()
+
+
+def test_synth_command_refuses_to_overwrite(tmp_path):
+    args = [
+        "synth",
+        "--out",
+        str(tmp_path),
+        "--sectors",
+        "2",
+        "--stocks-per-sector",
+        "2",
+        "--days",
+        "2",
+    ]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "wrote" in result.output and (tmp_path / "sectors.csv").is_file()
+    before = (tmp_path / "bars.parquet").read_bytes()
+    result = runner.invoke(app, [*args, "--seed", "5"])
+    assert isinstance(result.exception, InputError) and "already holds" in str(result.exception)
+    assert (tmp_path / "bars.parquet").read_bytes() == before
+    result = runner.invoke(app, [*args, "--seed", "5", "--overwrite"])
+    assert result.exit_code == 0 and (tmp_path / "bars.parquet").read_bytes() != before

@@ -1,0 +1,239 @@
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.market._cli import run_market_demo
+from seqpgm.market.synthetic import write_synthetic
+from seqpgm.market.train import TrainConfig, evaluate, load_run, train
+
+QUIET = {"echo": lambda line: None, "progress": False}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def market(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("market")
+    write_synthetic(folder, n_sectors=2, stocks_per_sector=3, days=5, seed=1)
+    return folder
+
+
+def _config(market, **overrides):
+    values = {
+        "data": str(market / "bars.parquet"),
+        "model": "lstm",
+        "epochs": 2,
+        "lag": 10,
+        "hidden": 8,
+        "batch_size": 512,
+    }
+    values.update(overrides)
+    return TrainConfig(**values)
+
+
+def _snapshot(run):
+    return {p.name: p.read_bytes() for p in sorted(run.iterdir()) if p.is_file()}
+
+
+def test_a_run_directory_holds_everything(market, tmp_path):
+    run = tmp_path / "run"
+    config = _config(market, sectors=str(market / "sectors.csv"))
+    metrics = train(config, run, **QUIET)
+    names = {p.name for p in run.iterdir()}
+    assert names == {
+        "config.json",
+        "checkpoint.pt",
+        "curves.csv",
+        "curves.png",
+        "predictions.parquet",
+        "metrics.json",
+    }
+    saved = json.loads((run / "metrics.json").read_text())
+    assert saved == json.loads(json.dumps(metrics))
+    for key in ("accuracy", "precision", "recall", "f1", "accuracy_3class"):
+        assert 0.0 <= saved[key] <= 1.0
+    assert set(saved["per_symbol"]) == {f"S{j}_{k:02d}" for j in range(2) for k in range(3)}
+    assert set(saved["per_sector"]) == {"S0", "S1"}
+    assert sum(m["n"] for m in saved["per_symbol"].values()) == saved["n"]
+    predictions = pd.read_parquet(run / "predictions.parquet")
+    assert len(predictions) == saved["n"] == 6 * 1 * (240 - 10)
+    assert predictions["pred"].mean() == pytest.approx(saved["predicted_up_rate"])
+    assert ((predictions["label"] == predictions["pred"]).mean()) == pytest.approx(
+        saved["accuracy"]
+    )
+    assert (predictions["timestamp"] > predictions["window_end"]).all()
+    checkpoint = torch.load(run / "checkpoint.pt", weights_only=True)
+    assert checkpoint["epoch"] == 2 and len(checkpoint["history"]) == 2
+    described = json.loads((run / "config.json").read_text())
+    assert described["config"] == config.to_dict()
+    assert described["data"]["days"]["train"][2] == 4 and described["data"]["days"]["test"][2] == 1
+    assert len(pd.read_csv(run / "curves.csv")) == 2
+
+
+def test_runs_are_deterministic_and_resume_bit_identical(market, tmp_path):
+    straight = tmp_path / "straight"
+    train(_config(market), straight, **QUIET)
+    stopped = tmp_path / "stopped"
+    train(_config(market, epochs=1), stopped, **QUIET)
+    train(_config(market, epochs=2), stopped, resume=True, **QUIET)
+    a = torch.load(straight / "checkpoint.pt", weights_only=True)
+    b = torch.load(stopped / "checkpoint.pt", weights_only=True)
+    for key, value in a["model"].items():
+        assert torch.equal(value, b["model"][key]), key
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(straight / "predictions.parquet"),
+        pd.read_parquet(stopped / "predictions.parquet"),
+    )
+
+
+def test_training_leaves_the_global_rng_alone(market, tmp_path):
+    torch.manual_seed(123)
+    state = torch.random.get_rng_state()
+    train(_config(market, epochs=1), tmp_path / "run", **QUIET)
+    assert torch.equal(torch.random.get_rng_state(), state)
+
+
+def test_another_run_is_never_overwritten(market, tmp_path):
+    run = tmp_path / "run"
+    train(_config(market, epochs=1), run, **QUIET)
+    before = _snapshot(run)
+    with pytest.raises(InputError, match=r"already holds a run.*--resume"):
+        train(_config(market, epochs=1, seed=5), run, **QUIET)
+    with pytest.raises(ConfigError, match="seed: saved 0, given 5"):
+        train(_config(market, epochs=1, seed=5), run, resume=True, **QUIET)
+    assert _snapshot(run) == before
+
+
+def test_unreadable_checkpoint_is_an_error_and_loses_nothing(market, tmp_path):
+    run = tmp_path / "run"
+    train(_config(market, epochs=1), run, **QUIET)
+    checkpoint = run / "checkpoint.pt"
+    checkpoint.write_bytes(checkpoint.read_bytes()[:100])
+    before = _snapshot(run)
+    with pytest.raises(DataError, match="cannot be read"):
+        train(_config(market, epochs=2), run, resume=True, **QUIET)
+    with pytest.raises(DataError, match="cannot be read"):
+        evaluate(run, **{"echo": QUIET["echo"]})
+    assert _snapshot(run) == before
+
+
+def test_resume_refuses_changed_data(market, tmp_path):
+    run = tmp_path / "run"
+    data = tmp_path / "bars.parquet"
+    data.write_bytes((market / "bars.parquet").read_bytes())
+    train(_config(market, data=str(data), epochs=1), run, **QUIET)
+    other = tmp_path / "other"
+    write_synthetic(other, n_sectors=2, stocks_per_sector=3, days=5, seed=9)
+    data.write_bytes((other / "bars.parquet").read_bytes())
+    with pytest.raises(DataError, match="differ from those"):
+        train(_config(market, data=str(data), epochs=2), run, resume=True, **QUIET)
+
+
+def test_evaluate_reproduces_training_metrics(market, tmp_path):
+    run = tmp_path / "run"
+    trained = train(_config(market, labels="binary"), run, **QUIET)
+    again = evaluate(run, echo=QUIET["echo"])
+    for key in ("accuracy", "precision", "recall", "f1", "n", "per_symbol"):
+        assert again[key] == trained[key]
+    assert "accuracy_3class" not in again
+    loaded = load_run(run)
+    assert loaded.epoch == 2 and not loaded.model.training
+
+
+def test_evaluate_on_other_data(market, tmp_path):
+    run = tmp_path / "run"
+    train(_config(market, epochs=1), run, **QUIET)
+    frame = pd.read_parquet(market / "bars.parquet")
+    subset = tmp_path / "subset.csv"
+    frame[frame["symbol"].isin(["S0_00", "S1_02"])].to_csv(subset, index=False)
+    metrics = evaluate(run, data=subset, split="all", echo=QUIET["echo"])
+    assert set(metrics["per_symbol"]) == {"S0_00", "S1_02"}
+    assert (run / "eval-subset-all" / "metrics.json").is_file()
+    assert json.loads((run / "metrics.json").read_text())["n"] != metrics["n"]  # untouched
+    unknown = tmp_path / "unknown.csv"
+    frame.assign(symbol="NEW").drop_duplicates(["symbol", "timestamp"]).to_csv(unknown, index=False)
+    with pytest.raises(DataError, match="NEW"):
+        evaluate(run, data=unknown, echo=QUIET["echo"])
+    with pytest.raises(DataError, match=r"no config\.json"):
+        evaluate(tmp_path, echo=QUIET["echo"])
+
+
+def test_validation_part_picks_the_best_epoch(market, tmp_path):
+    metrics = train(_config(market, epochs=3, val_fraction=0.2), tmp_path / "run", **QUIET)
+    checkpoint = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    history = checkpoint["history"]
+    best = int(np.argmax([row["val_accuracy"] for row in history])) + 1
+    assert metrics["epoch_evaluated"] == checkpoint["best_epoch"] == best
+
+
+@pytest.mark.parametrize("model", ["alstm", "darnn"])
+def test_attention_models_train_on_indicators(market, tmp_path, model):
+    metrics = train(
+        _config(market, model=model, features="indicator", epochs=1), tmp_path / model, **QUIET
+    )
+    assert metrics["n"] == 6 * (240 - 33 - 10) and metrics["model"] == model
+
+
+def test_darnn_without_driving_series_is_refused_before_writing(tmp_path, market):
+    frame = pd.read_parquet(market / "bars.parquet")[["symbol", "timestamp", "close"]]
+    data = tmp_path / "close.csv"
+    frame.to_csv(data, index=False)
+    with pytest.raises(ConfigError, match="driving series"):
+        train(_config(market, data=str(data), model="darnn"), tmp_path / "run", **QUIET)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"model": "gru"}, "model must be one of"),
+        ({"features": "news"}, "features must be one of"),
+        ({"epochs": 0}, "epochs must be a positive integer"),
+        ({"lr": -1.0}, "lr must be a number > 0"),
+        ({"dropout": 1.0}, "dropout must be a number"),
+        ({"labels": "five"}, "labels must be one of"),
+        ({"policy": {"gaps": "guess"}}, "not valid"),
+        ({"val_fraction": 0.9}, "too few"),
+    ],
+)
+def test_bad_settings_are_config_or_data_errors(market, tmp_path, overrides, message):
+    with pytest.raises((ConfigError, DataError), match=message):
+        train(_config(market, **overrides), tmp_path / "run", **QUIET)
+    assert not (tmp_path / "run").exists()
+
+
+def test_missing_data_is_a_data_error(tmp_path):
+    with pytest.raises(DataError, match="does not exist"):
+        train(TrainConfig(data=str(tmp_path / "nope.csv")), tmp_path / "run", **QUIET)
+
+
+def test_demo_runs(tmp_path, capsys):
+    run_market_demo(tmp_path, epochs=1)
+    run_market_demo(tmp_path, epochs=1)  # replaces its own outputs
+    assert "test: accuracy" in capsys.readouterr().out
+    assert (tmp_path / "run" / "metrics.json").is_file()
+
+
+def test_checkpoint_of_another_model_or_fewer_epochs(market, tmp_path):
+    run = tmp_path / "run"
+    train(_config(market, epochs=2), run, **QUIET)
+    with pytest.raises(ConfigError, match="done 2 epochs already"):
+        train(_config(market, epochs=1), run, resume=True, **QUIET)
+    other = tmp_path / "other"
+    train(_config(market, epochs=1, hidden=4), other, **QUIET)
+    (run / "checkpoint.pt").write_bytes((other / "checkpoint.pt").read_bytes())
+    with pytest.raises(DataError, match="does not fit this run"):
+        evaluate(run, echo=QUIET["echo"])
+    torch.save({"format": "something else"}, run / "checkpoint.pt")
+    with pytest.raises(DataError, match="not a seqpgm market checkpoint"):
+        load_run(run)
