@@ -112,3 +112,17 @@ def test_demo_runs(tmp_path):
     assert result.exit_code == 0, result.output
     assert (tmp_path / "mrf" / "inference.png").exists()
     assert (tmp_path / "mrf-learning" / "results.json").exists()
+
+
+def test_atomic_outputs_get_the_usual_file_mode(tmp_path):
+    import os
+
+    from seqpgm._util.io import write_json
+
+    umask = os.umask(0o022)
+    try:
+        path = write_json(tmp_path / "out.json", {"a": 1})
+    finally:
+        os.umask(umask)
+    assert os.stat(path).st_mode & 0o777 == 0o644
+    assert json.loads(path.read_text()) == {"a": 1}
