@@ -172,25 +172,15 @@ def test_unknown_config_key(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def _finished_ppo_run(out, config):
+    """A short, finished PPO run in ``out``."""
+    args = ["--algo", "ppo", "--env", ENV, "--steps", "256", "--config", str(config)]
+    assert run_cli("train", *args, "--out", str(out), "--no-progress").returncode == 0
+    return out
+
+
 def test_out_with_another_run_is_kept(tmp_path, small_config):
-    out = tmp_path / "run"
-    assert (
-        run_cli(
-            "train",
-            "--algo",
-            "ppo",
-            "--env",
-            ENV,
-            "--steps",
-            "256",
-            "--out",
-            str(out),
-            "--config",
-            str(small_config),
-            "--no-progress",
-        ).returncode
-        == 0
-    )
+    out = _finished_ppo_run(tmp_path / "run", small_config)
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     proc = run_cli(
         "train", "--algo", "ppo", "--env", ENV, "--steps", "256", "--out", str(out), "--no-progress"
@@ -214,24 +204,7 @@ def test_out_with_another_run_is_kept(tmp_path, small_config):
 
 
 def test_corrupt_checkpoint_is_reported_and_kept(tmp_path, small_config):
-    out = tmp_path / "run"
-    assert (
-        run_cli(
-            "train",
-            "--algo",
-            "ppo",
-            "--env",
-            ENV,
-            "--steps",
-            "256",
-            "--out",
-            str(out),
-            "--config",
-            str(small_config),
-            "--no-progress",
-        ).returncode
-        == 0
-    )
+    out = _finished_ppo_run(tmp_path / "run", small_config)
     (out / "checkpoint.pt").write_bytes(b"garbage")
     proc = run_cli(
         "train",

@@ -17,9 +17,10 @@ A run directory holds
     Accuracy, precision, recall and F1 with 'up' positive, pooled over all symbols of the test
     split (table 5.2), and per symbol (and per sector with a sectors file).
 
-Runs are pure functions of the config and seed on CPU: the shuffle and dropout of epoch e are
-seeded by (seed, e), so a run resumed after epoch k ends bit-identical to one that was not
-stopped. The caller's global torch RNG is left as it was.
+Runs are pure functions of the config and seed on CPU (for a fixed number of torch threads):
+the shuffle and dropout of epoch e are seeded by (seed, e), so a run resumed after epoch k
+ends bit-identical to one that was not stopped. The caller's global torch RNG is left as it
+was.
 """
 
 from __future__ import annotations
