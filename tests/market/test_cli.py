@@ -2,7 +2,6 @@ import subprocess
 import sys
 
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from seqpgm.errors import ConfigError, DataError, InputError
@@ -10,14 +9,6 @@ from seqpgm.market._cli import app
 from seqpgm.market.synthetic import write_synthetic
 
 runner = CliRunner()
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

@@ -12,14 +12,6 @@ from seqpgm.market.train import TrainConfig, train
 from tests.market import tiny_bars, write_bars
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def intraday(tmp_path_factory):
     path = tmp_path_factory.mktemp("look") / "bars.parquet"

@@ -6,14 +6,6 @@ from seqpgm.market.models import ALSTM, DARNN, LSTM, build_model
 from seqpgm.market.models.darnn import InputAttentionEncoder
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.mark.parametrize("name", ["lstm", "alstm", "darnn"])
 def test_logits_shape_and_gradients(name):
     torch.manual_seed(0)

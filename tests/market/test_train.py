@@ -13,14 +13,6 @@ from seqpgm.market.train import TrainConfig, evaluate, load_run, train
 QUIET = {"echo": lambda line: None, "progress": False}
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def market(tmp_path_factory):
     folder = tmp_path_factory.mktemp("market")
