@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -252,10 +253,16 @@ def skill_action_sampler(
 ]:
     """A fast acting step of :class:`SkillActionNet`, valid while its parameters are unchanged.
 
-    The same function as ``skill_logits_of`` then ``action_of``, with everything that does not
-    depend on the state computed once (the keys and values of W_S, the value projection folded
-    into the output projection, the std) and the rest in functional ops: acting runs once per
-    environment step, where nn.Module call overhead would cost more than the arithmetic.
+    The same function as ``skill_logits_of`` then ``action_of``, rearranged for one environment
+    step at a time, where the framework's per-op overhead would cost more than the arithmetic:
+
+    * the chain query → attention query → keys (eq. 2.35-2.34) has no nonlinearity, so the
+      attention scores are ``s_t·P + T[o_{t−1}]`` with P and the table T over the M + 1
+      previous-skill contexts computed once per rollout;
+    * the value projection is folded into the output projection; the decoder's first layer
+      splits into ``s_t·W_sᵀ`` and a table over the M skill contexts;
+    * the rest runs as numpy operations on the parameters' own memory.
+
     Results agree with the module path up to floating-point rounding; the update recomputes
     every log-probability with the module path.
 
@@ -269,41 +276,72 @@ def skill_action_sampler(
     ):
         return _module_sampler(net)
     att = net.attention
+    obs_dim = net.query.in_features - att.embed_dim
     with torch.no_grad():
-        keys, values = F.linear(net.skills, att.key_value.weight, att.key_value.bias).split(
-            att.embed_dim, -1
-        )
-        keys_t = keys.T * att.scale
-        value_out = values @ att.out.weight.T  # softmax(·) V W_oᵀ + b_o
-        std = F.softplus(net.action_head.std_param)
-    contexts, query_w, query_b = net.contexts, net.query.weight, net.query.bias
-    att_w, att_b, out_b = att.query.weight, att.query.bias, att.out.bias
-    norm = net.norm
-    skill_layers, action_layers = _layers(net.skill_body), _layers(net.action_body)
-    logits_w, logits_b = net.skill_logits.weight, net.skill_logits.bias
-    mean_w, mean_b = net.action_head.mean.weight, net.action_head.mean.bias
-    last = net.num_skills - 1
+        contexts = net.contexts.double()
+        keys, values = F.linear(
+            contexts[: net.num_skills], att.key_value.weight.double(), att.key_value.bias.double()
+        ).split(att.embed_dim, -1)
+        # scores = ((x W_qᵀ + b_q) W_aᵀ + b_a) Kᵀ·scale with x = [s, ô_{t−1}]
+        to_scores = att.query.weight.double().T @ keys.T * att.scale  # (E, M)
+        query_w = net.query.weight.double()
+        score_obs = query_w[:, :obs_dim].T @ to_scores  # (D, M)
+        score_table = (
+            contexts @ query_w[:, obs_dim:].T + net.query.bias.double()
+        ) @ to_scores + att.query.bias.double() @ to_scores  # (M + 1, M)
+        value_out = values @ att.out.weight.double().T  # softmax(·) V W_oᵀ + b_o
+        decoder = _layers(net.action_body)
+        first_w, first_b = decoder[0]
+        first_obs = first_w.double()[:, :obs_dim].T  # (D, H)
+        first_table = contexts[: net.num_skills] @ first_w.double()[:, obs_dim:].T + first_b
+        arrays = {
+            "score_obs": score_obs,
+            "score_table": score_table,
+            "value_out": value_out,
+            "out_b": att.out.bias,
+            "norm_w": net.norm.weight,
+            "norm_b": net.norm.bias,
+            "logits_wt": net.skill_logits.weight.T,
+            "logits_b": net.skill_logits.bias,
+            "first_obs": first_obs,
+            "first_table": first_table,
+            "mean_wt": net.action_head.mean.weight.T,
+            "mean_b": net.action_head.mean.bias,
+            "std": F.softplus(net.action_head.std_param),
+        }
+        a = {k: v.detach().double().numpy().copy() for k, v in arrays.items()}
+        skill_layers = [
+            (w.detach().double().T.numpy().copy(), b.detach().double().numpy().copy())
+            for w, b in _layers(net.skill_body)
+        ]
+        action_layers = [
+            (w.detach().double().T.numpy().copy(), b.detach().double().numpy().copy())
+            for w, b in decoder[1:]
+        ]
+    eps, last = net.norm.eps, net.num_skills - 1
 
     def sample(
         obs: torch.Tensor, prev: torch.Tensor, uniform: torch.Tensor, noise: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        query = F.linear(torch.cat([obs, contexts[prev]], -1), query_w, query_b)  # eq. 2.35
-        scores = F.linear(query, att_w, att_b) @ keys_t
-        x = F.layer_norm(  # eq. 2.36
-            scores.softmax(-1) @ value_out + out_b,
-            norm.normalized_shape,
-            norm.weight,
-            norm.bias,
-            norm.eps,
-        )
-        for weight, bias in skill_layers:
-            x = torch.relu(F.linear(x, weight, bias))
-        cdf = F.linear(x, logits_w, logits_b).softmax(-1).cumsum(-1)
-        skill = (cdf < uniform[:, None]).sum(-1).clamp(max=last)  # eq. 2.37
-        x = torch.cat([obs, contexts[skill]], -1)
-        for weight, bias in action_layers:
-            x = torch.relu(F.linear(x, weight, bias))
-        return skill, torch.tanh(F.linear(x, mean_w, mean_b)) + std * noise  # eq. 2.38-2.39
+        s = obs.numpy()
+        scores = s @ a["score_obs"] + a["score_table"][prev.numpy()]  # eq. 2.34-2.35
+        weights = np.exp(scores - scores.max(-1, keepdims=True))
+        mixed = (weights / weights.sum(-1, keepdims=True)) @ a["value_out"] + a["out_b"]
+        centred = mixed - mixed.mean(-1, keepdims=True)
+        x = centred / np.sqrt((centred * centred).mean(-1, keepdims=True) + eps)
+        x = x * a["norm_w"] + a["norm_b"]  # eq. 2.36
+        for weight_t, bias in skill_layers:
+            x = np.maximum(x @ weight_t + bias, 0.0)
+        logits = x @ a["logits_wt"] + a["logits_b"]
+        cdf = np.cumsum(np.exp(logits - logits.max(-1, keepdims=True)), -1)
+        chosen = (cdf < uniform.numpy()[:, None] * cdf[:, -1:]).sum(-1)  # eq. 2.37
+        skill = np.minimum(chosen, last)
+        x = np.maximum(s @ a["first_obs"] + a["first_table"][skill], 0.0)
+        for weight_t, bias in action_layers:
+            x = np.maximum(x @ weight_t + bias, 0.0)
+        mean = np.tanh(x @ a["mean_wt"] + a["mean_b"])  # eq. 2.38-2.39
+        action = mean + a["std"] * noise.numpy()
+        return torch.from_numpy(skill), torch.from_numpy(action.astype(np.float32))
 
     return sample
 

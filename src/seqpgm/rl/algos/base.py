@@ -343,6 +343,10 @@ class OnPolicyAlgorithm:
         """Backward, clip the global gradient norm (as ``clip_grad_norm_``), one Adam step."""
         self._flat_grads.zero_()
         loss.backward()  # accumulates in place into the views of _flat_grads
+        return self._clip_and_step_gradients()
+
+    def _clip_and_step_gradients(self) -> float:
+        """Clip the gradient already in the flat buffer and take one Adam step."""
         norm = torch.linalg.vector_norm(self._flat_grads)
         self._flat_grads.mul_((self.config.max_grad_norm / (norm + 1e-6)).clamp(max=1.0))
         self.optimizer.step()

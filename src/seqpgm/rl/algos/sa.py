@@ -26,6 +26,13 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm.errors import ConfigError
+from seqpgm.rl.algos._sa_gradients import (
+    STAT_NAMES,
+    GradientPlan,
+    Minibatch,
+    analytic_gradients_apply,
+    loss_and_gradients,
+)
 from seqpgm.rl.algos.base import OnPolicyAlgorithm, OnPolicyConfig
 from seqpgm.rl.losses import gae, normalize_advantages, ppo_clip_loss
 from seqpgm.rl.nets import (
@@ -90,6 +97,9 @@ class SkillAction(OnPolicyAlgorithm):
         self.start_index = self.config.num_skills
         self._prev_skill = torch.full((num_envs,), self.start_index, dtype=torch.long)
         self._skill_t = np.zeros(num_envs, dtype=np.int64)
+        # The thesis form's update takes the hand-written gradient of ``_sa_gradients`` (the
+        # same loss, several times faster than autograd at minibatch 64); False forces autograd.
+        self.analytic_gradients = True
 
     def _build(self) -> SkillActionNet:
         c = self.config
@@ -182,62 +192,74 @@ class SkillAction(OnPolicyAlgorithm):
         skill_adv = normalize_advantages(skill_adv.reshape(size))
         action_adv = normalize_advantages(action_adv.reshape(size))
         action_returns = action_returns.reshape(size)
-        keys = (
-            "skill_policy_loss",
-            "action_policy_loss",
-            "value_loss",
-            "skill_entropy",
-            "entropy",
-            "approx_kl",
-            "skill_approx_kl",
-            "clip_fraction",
+        plan = (
+            GradientPlan(self.net)
+            if self.analytic_gradients and analytic_gradients_apply(self.net)
+            else None
         )
-        totals = dict.fromkeys(keys, 0.0)
+        totals = torch.zeros(len(STAT_NAMES), dtype=torch.float64)
         count = 0
         for _ in range(c.epochs):
             for index in self._minibatches(size):
-                obs, skill = flat["obs"][index], flat["skill"][index]
-                logits = self.net.skill_logits_of(obs, flat["prev_skill"][index])
-                log_probs = logits.log_softmax(-1)
-                skill_log_prob = log_probs.gather(1, skill[:, None]).squeeze(1)
-                skill_loss, skill_kl, _ = ppo_clip_loss(
-                    skill_log_prob, flat["skill_log_prob"][index], skill_adv[index], c.clip_range
+                minibatch = Minibatch(
+                    obs=flat["obs"][index],
+                    prev_skill=flat["prev_skill"][index],
+                    skill=flat["skill"][index],
+                    action=flat["action"][index],
+                    old_skill_log_prob=flat["skill_log_prob"][index],
+                    old_action_log_prob=flat["action_log_prob"][index],
+                    skill_advantage=skill_adv[index],
+                    action_advantage=action_adv[index],
+                    action_return=action_returns[index],
                 )
-                mean, std, q = self.net.action_and_q(obs, skill)
-                action_log_prob = gaussian_log_prob(flat["action"][index], mean, std)
-                action_loss, kl, clipped = ppo_clip_loss(
-                    action_log_prob,
-                    flat["action_log_prob"][index],
-                    action_adv[index],
-                    c.clip_range,
-                )
-                value_loss = (q - action_returns[index]).pow(2).mean()
-                skill_entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
-                entropy = gaussian_entropy(std).mean()
-                loss = (
-                    skill_loss
-                    + action_loss
-                    + c.value_coef * value_loss
-                    - c.skill_entropy_coef * skill_entropy
-                    - c.entropy_coef * entropy
-                )
-                self._clip_and_step(loss)
-                values = (
-                    skill_loss,
-                    action_loss,
-                    value_loss,
-                    skill_entropy,
-                    entropy,
-                    kl,
-                    skill_kl,
-                    clipped,
-                )
-                for key, value in zip(keys, values, strict=True):
-                    totals[key] += float(value.detach())
+                if plan is not None:
+                    _, values = loss_and_gradients(
+                        plan,
+                        minibatch,
+                        c.clip_range,
+                        c.value_coef,
+                        c.entropy_coef,
+                        c.skill_entropy_coef,
+                    )
+                    self._clip_and_step_gradients()
+                else:
+                    loss, values = self._minibatch_loss(minibatch)
+                    self._clip_and_step(loss)
+                totals += values.detach()
                 count += 1
-        stats = {key: value / count for key, value in totals.items()}
+        stats = dict(zip(STAT_NAMES, (totals / count).tolist(), strict=True))
         stats["policy_loss"] = stats["action_policy_loss"]
         return stats
+
+    def _minibatch_loss(self, batch: Minibatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Algorithm 1's loss on one minibatch through autograd, and the ``STAT_NAMES``
+        statistics; ``loss_and_gradients`` computes the same by hand for the thesis form."""
+        c = self.config
+        logits = self.net.skill_logits_of(batch.obs, batch.prev_skill)
+        log_probs = logits.log_softmax(-1)
+        skill_log_prob = log_probs.gather(1, batch.skill[:, None]).squeeze(1)
+        skill_loss, skill_kl, _ = ppo_clip_loss(
+            skill_log_prob, batch.old_skill_log_prob, batch.skill_advantage, c.clip_range
+        )
+        mean, std, q = self.net.action_and_q(batch.obs, batch.skill)
+        action_log_prob = gaussian_log_prob(batch.action, mean, std)
+        action_loss, kl, clipped = ppo_clip_loss(
+            action_log_prob, batch.old_action_log_prob, batch.action_advantage, c.clip_range
+        )
+        value_loss = (q - batch.action_return).pow(2).mean()
+        skill_entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+        entropy = gaussian_entropy(std).mean()
+        loss = (
+            skill_loss
+            + action_loss
+            + c.value_coef * value_loss
+            - c.skill_entropy_coef * skill_entropy
+            - c.entropy_coef * entropy
+        )
+        stats = torch.stack(
+            [skill_loss, action_loss, value_loss, skill_entropy, entropy, kl, skill_kl, clipped]
+        )
+        return loss, stats.detach()
 
     def _predict(
         self,
