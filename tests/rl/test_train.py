@@ -227,5 +227,20 @@ def test_corrupt_checkpoint_is_reported_and_kept(tmp_path, small_config):
     _assert_one_line_error(proc, "cannot be read")
 
 
+def test_checkpoint_that_does_not_fit_is_reported_and_kept(tmp_path, small_config):
+    """A readable checkpoint from another layout (here: an optimizer with one group per
+    parameter tensor, as an older seqpgm wrote) is refused with one line; nothing changes."""
+    out = _finished_ppo_run(tmp_path / "run", small_config)
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    group = state["optimizer"]["param_groups"][0]
+    group["params"] = list(range(8))
+    torch.save(state, out / "checkpoint.pt")
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    args = ["--algo", "ppo", "--env", ENV, "--steps", "512", "--config", str(small_config)]
+    proc = run_cli("train", *args, "--out", str(out), "--resume", "--no-progress")
+    _assert_one_line_error(proc, "does not fit this ppo agent")
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+
+
 def test_eval_of_a_missing_run(tmp_path):
     _assert_one_line_error(run_cli("eval", "--run", str(tmp_path / "none")), "not a run directory")

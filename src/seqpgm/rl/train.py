@@ -238,8 +238,7 @@ def _prepare_run_dir(out: Path, spec: RunSpec, resume: bool) -> tuple[RunSpec, P
         saved.get("hparams", {}),
         int(saved.get("snapshot_every", spec.snapshot_every)),
     )
-    if resumed.steps != saved.get("steps"):
-        write_json(config_path, resumed.to_dict())
+    # (a new step count is written to config.json once the checkpoint has loaded)
     checkpoint = out / "checkpoint.pt"
     return resumed, (checkpoint if checkpoint.exists() else None)
 
@@ -296,7 +295,16 @@ def train(
                 out.rmdir()
         raise
     if state is not None:
-        agent.restore(state)
+        try:
+            agent.restore(state)
+        except DataError as exc:
+            agent.close()
+            raise DataError(f"cannot resume {out}: {exc}") from None
+    if resume:
+        config_path = out / "config.json"
+        if json.loads(config_path.read_text(encoding="utf-8")).get("steps") != spec.steps:
+            write_json(config_path, spec.to_dict())
+    if state is not None:
         _truncate_logs(out, state.get("extra_logs", {}))
     else:
         _truncate_logs(out, {})

@@ -436,7 +436,24 @@ class OnPolicyAlgorithm:
         }
 
     def restore(self, state: dict[str, Any]) -> None:
-        """Load a :meth:`checkpoint` into this agent (same algorithm, env and sizes)."""
+        """Load a :meth:`checkpoint` into this agent (same algorithm, env and sizes).
+
+        A checkpoint whose contents do not fit this agent (another network size, or one
+        written by an incompatible version of seqpgm) raises :class:`DataError`.
+        """
+        try:
+            self._restore(state)
+        except (KeyError, ValueError, RuntimeError, TypeError, AttributeError) as exc:
+            if isinstance(exc, DataError):
+                raise
+            reason = (str(exc).strip().splitlines() or [""])[0][:200]
+            raise DataError(
+                f"the checkpoint does not fit this {self.algo_name} agent on {self.env_id} "
+                f"({type(exc).__name__}: {reason}); it may come from another configuration "
+                f"or an incompatible version of seqpgm"
+            ) from None
+
+    def _restore(self, state: dict[str, Any]) -> None:
         from seqpgm.rl.envs import set_env_state
 
         self.net.load_state_dict(state["model"])
