@@ -243,6 +243,21 @@ def _prepare_run_dir(out: Path, spec: RunSpec, resume: bool) -> tuple[RunSpec, P
     return resumed, (checkpoint if checkpoint.exists() else None)
 
 
+def _resume(agent: Any, state: dict[str, Any] | None, out: Path, spec: RunSpec) -> None:
+    """Load the checkpoint (if the run wrote one), then record the new step count and cut
+    the logs back to the checkpoint; nothing in ``out`` changes when the load fails."""
+    if state is not None:
+        try:
+            agent.restore(state)
+        except DataError as exc:
+            agent.close()
+            raise DataError(f"cannot resume {out}: {exc}") from None
+    config_path = out / "config.json"
+    if json.loads(config_path.read_text(encoding="utf-8")).get("steps") != spec.steps:
+        write_json(config_path, spec.to_dict())
+    _truncate_logs(out, state.get("extra_logs", {}) if state is not None else {})
+
+
 def _truncate_logs(out: Path, sizes: dict[str, int]) -> None:
     for name in ("progress.csv", "skills.csv"):
         path = out / name
@@ -294,18 +309,8 @@ def train(
             if out.exists() and not any(out.iterdir()):
                 out.rmdir()
         raise
-    if state is not None:
-        try:
-            agent.restore(state)
-        except DataError as exc:
-            agent.close()
-            raise DataError(f"cannot resume {out}: {exc}") from None
     if resume:
-        config_path = out / "config.json"
-        if json.loads(config_path.read_text(encoding="utf-8")).get("steps") != spec.steps:
-            write_json(config_path, spec.to_dict())
-    if state is not None:
-        _truncate_logs(out, state.get("extra_logs", {}))
+        _resume(agent, state, out, spec)
     else:
         _truncate_logs(out, {})
     logger = RunLogger(out, env, steps, agent.num_timesteps, progress)
