@@ -1,6 +1,12 @@
 import torch
 
-from seqpgm.rl.nets import ActorCritic, SkillActionNet, SkillAttention, skill_action_sampler
+from seqpgm.rl.nets import (
+    ActorCritic,
+    SkillActionNet,
+    SkillAttention,
+    actor_sampler,
+    skill_action_sampler,
+)
 
 
 def test_attention_matches_its_equation():
@@ -66,6 +72,20 @@ def test_fast_sampler_agrees_with_the_modules():
         expected_skill = (cdf < uniform[:, None]).sum(-1).clamp(max=3)
         mean, std = net.action_of(obs, expected_skill)
     assert torch.equal(skill, expected_skill)
+    torch.testing.assert_close(action, mean + std * noise, rtol=1e-5, atol=1e-6)
+
+
+def test_actor_sampler_agrees_with_the_module():
+    torch.manual_seed(3)
+    net = ActorCritic(6, 2, hidden=(32, 16))
+    with torch.no_grad():
+        net.actor_head.std_param.fill_(-0.5)
+        net.actor_head.mean.weight.mul_(300.0)  # means away from 0, through the tanh
+        obs, noise = torch.randn(50, 6), torch.randn(50, 2)
+        mean, std = net.policy(obs)
+        action = actor_sampler(net)(obs, noise)
+    assert action.dtype == torch.float32 and action.shape == (50, 2)
+    assert mean.abs().max() > 0.3
     torch.testing.assert_close(action, mean + std * noise, rtol=1e-5, atol=1e-6)
 
 

@@ -19,6 +19,7 @@ __all__ = [
     "GaussianHead",
     "SkillActionNet",
     "SkillAttention",
+    "actor_sampler",
     "layer_init",
     "skill_action_sampler",
 ]
@@ -246,6 +247,41 @@ def _layers(body: MLP) -> list[tuple[torch.Tensor, torch.Tensor]]:
     return [(m.weight, m.bias) for m in body if isinstance(m, nn.Linear)]
 
 
+def _numpy_layers(
+    layers: list[tuple[torch.Tensor, torch.Tensor]],
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(Wᵀ, b) of each layer as float64 numpy copies, for ``x @ Wᵀ + b``."""
+    with torch.no_grad():
+        return [
+            (w.detach().double().T.numpy().copy(), b.detach().double().numpy().copy())
+            for w, b in layers
+        ]
+
+
+def actor_sampler(
+    net: ActorCritic,
+) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """PPO's acting step, ``sample(obs, noise) -> mean + std·noise``, in numpy.
+
+    The same function as ``net.policy``, valid while the parameters are unchanged; at one
+    environment step at a time, numpy's per-operation cost is a fraction of torch's. The
+    update recomputes every log-probability with the module path.
+    """
+    body = _numpy_layers(_layers(net.actor_body))
+    ((mean_wt, mean_b),) = _numpy_layers([(net.actor_head.mean.weight, net.actor_head.mean.bias)])
+    with torch.no_grad():
+        std = F.softplus(net.actor_head.std_param).double().numpy().copy()
+
+    def sample(obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        x = obs.numpy()
+        for weight_t, bias in body:
+            x = np.tanh(x @ weight_t + bias)
+        action = np.tanh(x @ mean_wt + mean_b) + std * noise.numpy()
+        return torch.from_numpy(action.astype(np.float32))
+
+    return sample
+
+
 def skill_action_sampler(
     net: SkillActionNet,
 ) -> Callable[
@@ -310,14 +346,8 @@ def skill_action_sampler(
             "std": F.softplus(net.action_head.std_param),
         }
         a = {k: v.detach().double().numpy().copy() for k, v in arrays.items()}
-        skill_layers = [
-            (w.detach().double().T.numpy().copy(), b.detach().double().numpy().copy())
-            for w, b in _layers(net.skill_body)
-        ]
-        action_layers = [
-            (w.detach().double().T.numpy().copy(), b.detach().double().numpy().copy())
-            for w, b in decoder[1:]
-        ]
+    skill_layers = _numpy_layers(_layers(net.skill_body))
+    action_layers = _numpy_layers(decoder[1:])
     eps, last = net.norm.eps, net.num_skills - 1
 
     def sample(

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from seqpgm.rl.algos.base import OnPolicyAlgorithm, OnPolicyConfig
 from seqpgm.rl.losses import gae, normalize_advantages, ppo_clip_loss
-from seqpgm.rl.nets import ActorCritic, gaussian_entropy, gaussian_log_prob
+from seqpgm.rl.nets import ActorCritic, actor_sampler, gaussian_entropy, gaussian_log_prob
 
 __all__ = ["PPO"]
 
@@ -37,9 +37,12 @@ class PPO(OnPolicyAlgorithm):
         }
 
     def _act(self, obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        mean, std = self.net.policy(obs)
-        action = mean + std * self._step_noise()[1]
+        action = self._sampler(obs, self._step_noise()[1])
         return action, {"obs": obs, "action": action}
+
+    def _draw_rollout_noise(self, length: int) -> None:
+        super()._draw_rollout_noise(length)
+        self._sampler = actor_sampler(self.net)  # parameters are fixed for the rollout
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
         obs = store["obs"].reshape(-1, self.obs_dim)
