@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 import torch
@@ -312,12 +313,13 @@ def skill_action_sampler(
     ):
         return _module_sampler(net)
     att = net.attention
-    obs_dim = net.query.in_features - att.embed_dim
+    embed, obs_dim = att.embed_dim, net.query.in_features - att.embed_dim
     with torch.no_grad():
         contexts = net.contexts.double()
+        skills = contexts[: net.num_skills]
         keys, values = F.linear(
-            contexts[: net.num_skills], att.key_value.weight.double(), att.key_value.bias.double()
-        ).split(att.embed_dim, -1)
+            skills, att.key_value.weight.double(), att.key_value.bias.double()
+        ).split(embed, -1)
         # scores = ((x W_qᵀ + b_q) W_aᵀ + b_a) Kᵀ·scale with x = [s, ô_{t−1}]
         to_scores = att.query.weight.double().T @ keys.T * att.scale  # (E, M)
         query_w = net.query.weight.double()
@@ -325,52 +327,76 @@ def skill_action_sampler(
         score_table = (
             contexts @ query_w[:, obs_dim:].T + net.query.bias.double()
         ) @ to_scores + att.query.bias.double() @ to_scores  # (M + 1, M)
-        value_out = values @ att.out.weight.double().T  # softmax(·) V W_oᵀ + b_o
-        decoder = _layers(net.action_body)
-        first_w, first_b = decoder[0]
+        # LayerNorm's centring is linear: fold it into softmax(·) V W_oᵀ + b_o
+        centring = torch.eye(embed, dtype=torch.float64) - 1.0 / embed
+        centred_out = values @ att.out.weight.double().T @ centring
+        centred_bias = att.out.bias.double() @ centring
+        # ... and its affine map into the first skill layer: (n∘g + β) W_1ᵀ + b_1
+        (first_skill_w, first_skill_b), *other_skill = _layers(net.skill_body)
+        skill_w = net.norm.weight.double()[:, None] * first_skill_w.double().T
+        skill_b = net.norm.bias.double() @ first_skill_w.double().T + first_skill_b
+        (first_w, first_b), *other_action = _layers(net.action_body)
         first_obs = first_w.double()[:, :obs_dim].T  # (D, H)
-        first_table = contexts[: net.num_skills] @ first_w.double()[:, obs_dim:].T + first_b
-        arrays = {
-            "score_obs": score_obs,
-            "score_table": score_table,
-            "value_out": value_out,
-            "out_b": att.out.bias,
-            "norm_w": net.norm.weight,
-            "norm_b": net.norm.bias,
-            "logits_wt": net.skill_logits.weight.T,
-            "logits_b": net.skill_logits.bias,
-            "first_obs": first_obs,
-            "first_table": first_table,
-            "mean_wt": net.action_head.mean.weight.T,
-            "mean_b": net.action_head.mean.bias,
-            "std": F.softplus(net.action_head.std_param),
-        }
-        a = {k: v.detach().double().numpy().copy() for k, v in arrays.items()}
-    skill_layers = _numpy_layers(_layers(net.skill_body))
-    action_layers = _numpy_layers(decoder[1:])
-    eps, last = net.norm.eps, net.num_skills - 1
+        first_table = skills @ first_w.double()[:, obs_dim:].T + first_b
+        # one product with s_t serves both the scores and the decoder's first layer
+        obs_product = torch.cat([score_obs, first_obs], 1)  # (D, M + H)
+        std = F.softplus(net.action_head.std_param)
+        (
+            obs_w,
+            score_tab,
+            out_w,
+            out_b,
+            skill_w,
+            skill_b,
+            logits_w,
+            logits_b,
+            first_tab,
+            mean_w,
+            mean_b,
+            std_n,
+        ) = (
+            v.detach().double().numpy().copy()
+            for v in (
+                obs_product,
+                score_table,
+                centred_out,
+                centred_bias,
+                skill_w,
+                skill_b,
+                net.skill_logits.weight.T,
+                net.skill_logits.bias,
+                first_table,
+                net.action_head.mean.weight.T,
+                net.action_head.mean.bias,
+                std,
+            )
+        )
+    skill_layers = _numpy_layers(other_skill)
+    action_layers = _numpy_layers(other_action)
+    m, eps, last, inv_embed = net.num_skills, net.norm.eps, net.num_skills - 1, 1.0 / embed
+    row_max, row_sum = np.maximum.reduce, np.add.reduce  # without ndarray.max's wrapper
+    relu, exp, tanh = partial(np.maximum, 0.0), np.exp, np.tanh
 
     def sample(
         obs: torch.Tensor, prev: torch.Tensor, uniform: torch.Tensor, noise: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        s = obs.numpy()
-        scores = s @ a["score_obs"] + a["score_table"][prev.numpy()]  # eq. 2.34-2.35
-        weights = np.exp(scores - scores.max(-1, keepdims=True))
-        mixed = (weights / weights.sum(-1, keepdims=True)) @ a["value_out"] + a["out_b"]
-        centred = mixed - mixed.mean(-1, keepdims=True)
-        x = centred / np.sqrt((centred * centred).mean(-1, keepdims=True) + eps)
-        x = x * a["norm_w"] + a["norm_b"]  # eq. 2.36
+        product = obs.numpy() @ obs_w
+        scores = product[:, :m] + score_tab[prev.numpy()]  # eq. 2.34-2.35
+        weights = exp(scores - row_max(scores, axis=-1, keepdims=True))
+        weights /= row_sum(weights, axis=-1, keepdims=True)
+        centred = weights @ out_w + out_b
+        inv_std = (row_sum(centred * centred, axis=-1, keepdims=True) * inv_embed + eps) ** -0.5
+        x = relu((centred @ skill_w) * inv_std + skill_b)  # eq. 2.36
         for weight_t, bias in skill_layers:
-            x = np.maximum(x @ weight_t + bias, 0.0)
-        logits = x @ a["logits_wt"] + a["logits_b"]
-        cdf = np.cumsum(np.exp(logits - logits.max(-1, keepdims=True)), -1)
-        chosen = (cdf < uniform.numpy()[:, None] * cdf[:, -1:]).sum(-1)  # eq. 2.37
-        skill = np.minimum(chosen, last)
-        x = np.maximum(s @ a["first_obs"] + a["first_table"][skill], 0.0)
+            x = relu(x @ weight_t + bias)
+        logits = x @ logits_w + logits_b
+        cdf = np.cumsum(exp(logits - row_max(logits, axis=-1, keepdims=True)), -1)
+        below = cdf < uniform.numpy()[:, None] * cdf[:, -1:]
+        skill = np.minimum(row_sum(below, axis=-1, dtype=np.int64), last)  # eq. 2.37
+        x = relu(product[:, m:] + first_tab[skill])
         for weight_t, bias in action_layers:
-            x = np.maximum(x @ weight_t + bias, 0.0)
-        mean = np.tanh(x @ a["mean_wt"] + a["mean_b"])  # eq. 2.38-2.39
-        action = mean + a["std"] * noise.numpy()
+            x = relu(x @ weight_t + bias)
+        action = tanh(x @ mean_w + mean_b) + std_n * noise.numpy()  # eq. 2.38-2.39
         return torch.from_numpy(skill), torch.from_numpy(action.astype(np.float32))
 
     return sample

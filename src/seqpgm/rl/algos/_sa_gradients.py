@@ -88,11 +88,14 @@ class _Layer:
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.addmm(self.bias, x, self.weight.T)
 
-    def backward(self, x: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
-        """Write dW = gᵀx and db = Σg into the gradients; return dx = gW."""
+    def backward(
+        self, x: torch.Tensor, grad_out: torch.Tensor, input_from: int = 0
+    ) -> torch.Tensor:
+        """Write dW = gᵀx and db = Σg into the gradients; return dx = gW for the inputs from
+        column ``input_from`` on (the context part of [s, ô] is all that is needed)."""
         torch.mm(grad_out.T, x, out=self.weight_grad)
         torch.sum(grad_out, 0, out=self.bias_grad)
-        return grad_out @ self.weight
+        return grad_out @ (self.weight[:, input_from:] if input_from else self.weight)
 
 
 def _relu_forward(layers: list[_Layer], x: torch.Tensor) -> list[torch.Tensor]:
@@ -105,12 +108,14 @@ def _relu_forward(layers: list[_Layer], x: torch.Tensor) -> list[torch.Tensor]:
 
 
 def _relu_backward(
-    layers: list[_Layer], outputs: list[torch.Tensor], grad_out: torch.Tensor
+    layers: list[_Layer], outputs: list[torch.Tensor], grad_out: torch.Tensor, input_from: int = 0
 ) -> torch.Tensor:
-    """Backward through ``_relu_forward``; returns d(input)."""
+    """Backward through ``_relu_forward``; returns d(input[:, input_from:])."""
     grad = grad_out
     for i in range(len(layers) - 1, -1, -1):
-        grad = layers[i].backward(outputs[i], _threshold_backward(grad, outputs[i + 1], 0))
+        grad = layers[i].backward(
+            outputs[i], _threshold_backward(grad, outputs[i + 1], 0), input_from if i == 0 else 0
+        )
     return grad
 
 
@@ -162,18 +167,20 @@ class GradientPlan:
 def _clip_surrogate(
     log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor, clip: float
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """PPO-clip loss, approximate KL, clip fraction and dLoss/d(log_prob).
+    """PPO-clip losses, approximate KLs, clip fractions (each per column) and dLoss/d(log_prob).
 
-    The surrogate min(r·A, clip(r)·A) passes r·A to the log-probability where the unclipped
-    term is the smaller or the two are equal (inside the clip range), else nothing.
+    Inputs are (B, S): the S policies' streams side by side, one pass for all. The surrogate
+    min(r·A, clip(r)·A) passes r·A to the log-probability where the unclipped term is the
+    smaller or the two are equal (inside the clip range), else nothing.
     """
     log_ratio = log_prob - old_log_prob
     ratio = log_ratio.exp()
     unclipped = ratio * advantage
     clipped = ratio.clamp(1.0 - clip, 1.0 + clip) * advantage
-    loss = -torch.minimum(unclipped, clipped).mean()
-    approx_kl = ((ratio - 1.0) - log_ratio).mean()
-    clip_fraction = ((ratio - 1.0).abs() > clip).float().mean()  # as ppo_clip_loss
+    loss = -torch.minimum(unclipped, clipped).mean(0)
+    excess = ratio - 1.0
+    approx_kl = (excess - log_ratio).mean(0)
+    clip_fraction = (excess.abs() > clip).float().mean(0)  # as ppo_clip_loss
     grad = torch.where(unclipped <= clipped, unclipped, 0.0).mul_(-1.0 / log_prob.shape[0])
     return loss, approx_kl, clip_fraction, grad
 
@@ -215,9 +222,6 @@ def loss_and_gradients(
     probs = log_probs.exp()
     skill_log_prob = log_probs.gather(1, skill[:, None]).squeeze(1)
     skill_entropy_rows = -(probs * log_probs).sum(-1)
-    skill_loss, skill_kl, _, d_skill_log_prob = _clip_surrogate(
-        skill_log_prob, batch.old_skill_log_prob, batch.skill_advantage, clip
-    )
 
     # -- action decoder P(a_t | s_t, ô_t) and critic Q_O[s_t, ô_t], eq. 2.38-2.40 ---------------
     decoder_in = torch.cat([obs, contexts[skill]], 1)
@@ -228,9 +232,14 @@ def loss_and_gradients(
     diff = batch.action - mean
     log_std = std.log()
     action_log_prob = (-(diff * diff) / (2 * var) - log_std - _HALF_LOG_2PI).sum(-1)
-    action_loss, kl, clip_fraction, d_action_log_prob = _clip_surrogate(
-        action_log_prob, batch.old_action_log_prob, batch.action_advantage, clip
+    # both PPO-clip surrogates in one pass: column 0 the skill policy, column 1 the actions
+    policy_loss, approx_kl, clip_fraction, d_log_prob = _clip_surrogate(
+        torch.stack([skill_log_prob, action_log_prob], 1),
+        torch.stack([batch.old_skill_log_prob, batch.old_action_log_prob], 1),
+        torch.stack([batch.skill_advantage, batch.action_advantage], 1),
+        clip,
     )
+    d_skill_log_prob, d_action_log_prob = d_log_prob[:, 0], d_log_prob[:, 1]
     entropy = (0.5 + _HALF_LOG_2PI + log_std).sum()
     critic_hidden = _relu_forward(plan.critic_body, decoder_in)
     q = plan.critic_head.forward(critic_hidden[-1]).squeeze(1)
@@ -238,8 +247,7 @@ def loss_and_gradients(
     value_loss = (q_error * q_error).mean()
     skill_entropy = skill_entropy_rows.mean()
     loss = (
-        skill_loss
-        + action_loss
+        policy_loss.sum()
         + value_coef * value_loss
         - skill_entropy_coef * skill_entropy
         - entropy_coef * entropy
@@ -248,7 +256,7 @@ def loss_and_gradients(
     # -- backward: the critic ----------------------------------------------------------------------
     d_q = q_error[:, None] * (2.0 * value_coef / n)  # (B, 1)
     d_critic = plan.critic_head.backward(critic_hidden[-1], d_q)
-    d_decoder_in = _relu_backward(plan.critic_body, critic_hidden, d_critic)
+    d_skill_context = _relu_backward(plan.critic_body, critic_hidden, d_critic, obs_dim)
 
     # -- the action decoder: Gaussian log-density, tanh mean, softplus std -----------------------
     d_mean = d_action_log_prob[:, None] * diff / var
@@ -256,7 +264,7 @@ def loss_and_gradients(
     d_std = d_std - entropy_coef / std
     torch.mul(d_std, torch.sigmoid(plan.std_param), out=plan.std_param_grad)
     d_action = plan.action_mean.backward(action_hidden[-1], d_mean * (1.0 - mean * mean))
-    d_decoder_in += _relu_backward(plan.action_body, action_hidden, d_action)
+    d_skill_context += _relu_backward(plan.action_body, action_hidden, d_action, obs_dim)
 
     # -- the skill policy: log-softmax and entropy, MLP, LayerNorm, attention, query -------------
     d_logits = probs * -d_skill_log_prob[:, None]  # d log p_o / d logit_j = [j = o] − p_j
@@ -285,16 +293,21 @@ def loss_and_gradients(
     d_key_value = torch.cat([d_scores.T @ query, attention.T @ d_attended], 1)
     d_skills = plan.key_value.backward(skills, d_key_value)
     d_query0 = plan.attention_query.backward(query0, d_scores @ keys)
-    d_query_in = plan.query.backward(query_in, d_query0)
+    d_prev_context = plan.query.backward(query_in, d_query0, obs_dim)
 
     # -- the contexts W_S (and the start context): attention keys, ô_{t−1} and ô_t ----------------
     d_contexts = plan.contexts_grad
     d_contexts[m:].zero_()
     d_contexts[:m] = d_skills
-    d_contexts.index_add_(0, prev, d_query_in[:, obs_dim:])
-    d_contexts.index_add_(0, skill, d_decoder_in[:, obs_dim:])
+    d_contexts.index_add_(0, prev, d_prev_context)
+    d_contexts.index_add_(0, skill, d_skill_context)
 
-    stats = torch.stack(
-        [skill_loss, action_loss, value_loss, skill_entropy, entropy, kl, skill_kl, clip_fraction]
+    stats = torch.cat(  # in the order of STAT_NAMES
+        [
+            policy_loss,
+            torch.stack([value_loss, skill_entropy, entropy]),
+            approx_kl.flip(0),
+            clip_fraction[1:],
+        ]
     )
     return loss, stats

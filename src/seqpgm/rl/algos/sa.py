@@ -197,20 +197,41 @@ class SkillAction(OnPolicyAlgorithm):
             if self.analytic_gradients and analytic_gradients_apply(self.net)
             else None
         )
+        # one gather per minibatch instead of nine: the fields packed side by side
+        d, a = self.obs_dim, self.action_dim
+        floats = torch.cat(
+            [
+                flat["obs"],
+                flat["action"],
+                torch.stack(
+                    [
+                        flat["skill_log_prob"],
+                        flat["action_log_prob"],
+                        skill_adv,
+                        action_adv,
+                        action_returns,
+                    ],
+                    1,
+                ),
+            ],
+            1,
+        )
+        skills = torch.stack([flat["prev_skill"], flat["skill"]], 1)
         totals = torch.zeros(len(STAT_NAMES), dtype=torch.float64)
         count = 0
         for _ in range(c.epochs):
             for index in self._minibatches(size):
+                f, k = floats[index], skills[index]
                 minibatch = Minibatch(
-                    obs=flat["obs"][index],
-                    prev_skill=flat["prev_skill"][index],
-                    skill=flat["skill"][index],
-                    action=flat["action"][index],
-                    old_skill_log_prob=flat["skill_log_prob"][index],
-                    old_action_log_prob=flat["action_log_prob"][index],
-                    skill_advantage=skill_adv[index],
-                    action_advantage=action_adv[index],
-                    action_return=action_returns[index],
+                    obs=f[:, :d],
+                    prev_skill=k[:, 0],
+                    skill=k[:, 1],
+                    action=f[:, d : d + a],
+                    old_skill_log_prob=f[:, d + a],
+                    old_action_log_prob=f[:, d + a + 1],
+                    skill_advantage=f[:, d + a + 2],
+                    action_advantage=f[:, d + a + 3],
+                    action_return=f[:, d + a + 4],
                 )
                 if plan is not None:
                     _, values = loss_and_gradients(
