@@ -65,14 +65,28 @@ def test_fast_sampler_agrees_with_the_modules():
     torch.manual_seed(2)
     net = SkillActionNet(obs_dim=5, action_dim=3)
     obs, prev = torch.randn(64, 5), torch.randint(0, 5, (64,))
-    uniform, noise = torch.rand(64), torch.randn(64, 3)
+    gumbel, noise = -(-torch.rand(64, 4).log()).log(), torch.randn(64, 3)
     with torch.no_grad():
-        skill, action = skill_action_sampler(net)(obs, prev, uniform, noise)
-        cdf = net.skill_logits_of(obs, prev).softmax(-1).cumsum(-1)
-        expected_skill = (cdf < uniform[:, None]).sum(-1).clamp(max=3)
+        skill, action = skill_action_sampler(net)(obs, prev, gumbel, noise)
+        expected_skill = (net.skill_logits_of(obs, prev) + gumbel).argmax(-1)
         mean, std = net.action_of(obs, expected_skill)
     assert torch.equal(skill, expected_skill)
     torch.testing.assert_close(action, mean + std * noise, rtol=1e-5, atol=1e-6)
+
+
+def test_gumbel_skills_follow_the_skill_policy():
+    """argmax(logits + Gumbel) draws o with probability softmax(logits)_o (eq. 2.37)."""
+    torch.manual_seed(4)
+    net = SkillActionNet(obs_dim=3, action_dim=1)
+    with torch.no_grad():
+        net.skill_logits.weight.mul_(800.0)  # a skill policy far from uniform
+        obs, prev = torch.randn(1, 3).expand(40_000, 3), torch.full((40_000,), 4)
+        gumbel = -(-torch.rand(40_000, 4, generator=torch.Generator().manual_seed(5)).log()).log()
+        skill, _ = skill_action_sampler(net)(obs, prev, gumbel, torch.zeros(40_000, 1))
+        probs = net.skill_logits_of(obs[:1], prev[:1]).softmax(-1)[0]
+    assert probs.max() > 0.4 and probs.min() < 0.15
+    frequencies = torch.bincount(skill, minlength=4) / 40_000
+    torch.testing.assert_close(frequencies, probs, rtol=0.0, atol=0.01)
 
 
 def test_actor_sampler_agrees_with_the_module():

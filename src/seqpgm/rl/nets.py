@@ -251,10 +251,10 @@ def _layers(body: MLP) -> list[tuple[torch.Tensor, torch.Tensor]]:
 def _numpy_layers(
     layers: list[tuple[torch.Tensor, torch.Tensor]],
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(Wᵀ, b) of each layer as float64 numpy copies, for ``x @ Wᵀ + b``."""
+    """(Wᵀ, b) of each layer as float32 numpy copies (as the modules), for ``x @ Wᵀ + b``."""
     with torch.no_grad():
         return [
-            (w.detach().double().T.numpy().copy(), b.detach().double().numpy().copy())
+            (w.detach().float().T.numpy().copy(), b.detach().float().numpy().copy())
             for w, b in layers
         ]
 
@@ -271,14 +271,14 @@ def actor_sampler(
     body = _numpy_layers(_layers(net.actor_body))
     ((mean_wt, mean_b),) = _numpy_layers([(net.actor_head.mean.weight, net.actor_head.mean.bias)])
     with torch.no_grad():
-        std = F.softplus(net.actor_head.std_param).double().numpy().copy()
+        std = F.softplus(net.actor_head.std_param).float().numpy().copy()
 
     def sample(obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         x = obs.numpy()
         for weight_t, bias in body:
             x = np.tanh(x @ weight_t + bias)
         action = np.tanh(x @ mean_wt + mean_b) + std * noise.numpy()
-        return torch.from_numpy(action.astype(np.float32))
+        return torch.from_numpy(action.astype(np.float32, copy=False))
 
     return sample
 
@@ -303,8 +303,9 @@ def skill_action_sampler(
     Results agree with the module path up to floating-point rounding; the update recomputes
     every log-probability with the module path.
 
-    Returns ``sample(obs, prev_skill, uniform, noise) -> (skill, action)``: the skill inverts
-    the categorical CDF at ``uniform`` (B,), the action is ``mean + std·noise``.
+    Returns ``sample(obs, prev_skill, gumbel, noise) -> (skill, action)``: the skill is
+    ``argmax(logits + gumbel)`` (Gumbel noise (B, M): a draw from the skill policy), the action
+    ``mean + std·noise``.
     """
     if (
         net.attention.num_heads != 1
@@ -333,7 +334,8 @@ def skill_action_sampler(
         centred_bias = att.out.bias.double() @ centring
         # ... and its affine map into the first skill layer: (n∘g + β) W_1ᵀ + b_1
         (first_skill_w, first_skill_b), *other_skill = _layers(net.skill_body)
-        skill_w = net.norm.weight.double()[:, None] * first_skill_w.double().T
+        # (·) √E: the variance below is then Σ(x − x̄)² + E·eps, without the division by E
+        skill_w = net.norm.weight.double()[:, None] * first_skill_w.double().T * math.sqrt(embed)
         skill_b = net.norm.bias.double() @ first_skill_w.double().T + first_skill_b
         (first_w, first_b), *other_action = _layers(net.action_body)
         first_obs = first_w.double()[:, :obs_dim].T  # (D, H)
@@ -355,7 +357,7 @@ def skill_action_sampler(
             mean_b,
             std_n,
         ) = (
-            v.detach().double().numpy().copy()
+            v.detach().float().numpy().copy()
             for v in (
                 obs_product,
                 score_table,
@@ -373,31 +375,28 @@ def skill_action_sampler(
         )
     skill_layers = _numpy_layers(other_skill)
     action_layers = _numpy_layers(other_action)
-    m, eps, last, inv_embed = net.num_skills, net.norm.eps, net.num_skills - 1, 1.0 / embed
+    m, embed_eps = net.num_skills, embed * net.norm.eps
     row_max, row_sum = np.maximum.reduce, np.add.reduce  # without ndarray.max's wrapper
     relu, exp, tanh = partial(np.maximum, 0.0), np.exp, np.tanh
 
     def sample(
-        obs: torch.Tensor, prev: torch.Tensor, uniform: torch.Tensor, noise: torch.Tensor
+        obs: torch.Tensor, prev: torch.Tensor, gumbel: torch.Tensor, noise: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         product = obs.numpy() @ obs_w
         scores = product[:, :m] + score_tab[prev.numpy()]  # eq. 2.34-2.35
         weights = exp(scores - row_max(scores, axis=-1, keepdims=True))
         weights /= row_sum(weights, axis=-1, keepdims=True)
         centred = weights @ out_w + out_b
-        inv_std = (row_sum(centred * centred, axis=-1, keepdims=True) * inv_embed + eps) ** -0.5
+        inv_std = (row_sum(centred * centred, axis=-1, keepdims=True) + embed_eps) ** -0.5
         x = relu((centred @ skill_w) * inv_std + skill_b)  # eq. 2.36
         for weight_t, bias in skill_layers:
             x = relu(x @ weight_t + bias)
-        logits = x @ logits_w + logits_b
-        cdf = np.cumsum(exp(logits - row_max(logits, axis=-1, keepdims=True)), -1)
-        below = cdf < uniform.numpy()[:, None] * cdf[:, -1:]
-        skill = np.minimum(row_sum(below, axis=-1, dtype=np.int64), last)  # eq. 2.37
+        skill = np.argmax(x @ logits_w + (logits_b + gumbel.numpy()), -1)  # eq. 2.37
         x = relu(product[:, m:] + first_tab[skill])
         for weight_t, bias in action_layers:
             x = relu(x @ weight_t + bias)
         action = tanh(x @ mean_w + mean_b) + std_n * noise.numpy()  # eq. 2.38-2.39
-        return torch.from_numpy(skill), torch.from_numpy(action.astype(np.float32))
+        return torch.from_numpy(skill), torch.from_numpy(action.astype(np.float32, copy=False))
 
     return sample
 
@@ -410,10 +409,9 @@ def _module_sampler(
     """The general (multi-head) sampler through the modules."""
 
     def sample(
-        obs: torch.Tensor, prev: torch.Tensor, uniform: torch.Tensor, noise: torch.Tensor
+        obs: torch.Tensor, prev: torch.Tensor, gumbel: torch.Tensor, noise: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        cdf = net.skill_logits_of(obs, prev).softmax(-1).cumsum(-1)
-        skill = (cdf < uniform[:, None]).sum(-1).clamp(max=net.num_skills - 1)
+        skill = (net.skill_logits_of(obs, prev) + gumbel).argmax(-1)
         mean, std = net.action_of(obs, skill)
         return skill, mean + std * noise
 

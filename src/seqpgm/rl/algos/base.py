@@ -208,15 +208,14 @@ class OnPolicyAlgorithm:
             self.normalizer.update(flat)
         return torch.from_numpy(self.normalizer.normalize(flat))
 
-    def _step_noise(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """This step's pre-drawn uniform (N,) and standard normal (N, action_dim) numbers."""
+    def _step_noise(self) -> torch.Tensor:
+        """This step's pre-drawn standard normal numbers (N, action_dim); advances the step."""
         t = self._noise_index
         self._noise_index += 1
-        return self._uniforms[t], self._noises[t]
+        return self._noises[t]
 
     def _draw_rollout_noise(self, length: int) -> None:
-        # one draw per rollout from the generator instead of two per step
-        self._uniforms = torch.rand((length, self.num_envs), generator=self.generator)
+        # one draw per rollout from the generator instead of one per step
         self._noises = torch.randn(
             (length, self.num_envs, self.action_dim), generator=self.generator
         )

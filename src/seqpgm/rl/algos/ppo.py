@@ -37,7 +37,7 @@ class PPO(OnPolicyAlgorithm):
         }
 
     def _act(self, obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        action = self._sampler(obs, self._step_noise()[1])
+        action = self._sampler(obs, self._step_noise())
         return action, {"obs": obs, "action": action}
 
     def _draw_rollout_noise(self, length: int) -> None:

@@ -128,8 +128,8 @@ class SkillAction(OnPolicyAlgorithm):
 
     def _act(self, obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         prev = self._prev_skill
-        uniform, noise = self._step_noise()
-        skill, action = self._sampler(obs, prev, uniform, noise)
+        gumbel = self._gumbels[self._noise_index]
+        skill, action = self._sampler(obs, prev, gumbel, self._step_noise())
         fields = {"obs": obs, "prev_skill": prev, "skill": skill, "action": action}
         if self._logger is not None:
             self._logger.skills(
@@ -143,6 +143,11 @@ class SkillAction(OnPolicyAlgorithm):
         return action, fields
 
     def _draw_rollout_noise(self, length: int) -> None:
+        # Gumbel noise per skill: argmax(logits + g) is a draw from softmax(logits) (eq. 2.37)
+        uniform = torch.rand(
+            (length, self.num_envs, self.config.num_skills), generator=self.generator
+        )
+        self._gumbels = -(-uniform.clamp(min=torch.finfo(uniform.dtype).tiny).log()).log()
         super()._draw_rollout_noise(length)
         self._sampler = skill_action_sampler(self.net)  # parameters are fixed for the rollout
         self._skill_log: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
