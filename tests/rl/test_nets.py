@@ -1,3 +1,5 @@
+import numpy as np
+import pytest
 import torch
 
 from seqpgm.rl.nets import (
@@ -61,17 +63,24 @@ def test_previous_skill_changes_the_skill_policy():
     assert not torch.allclose(logits[0], logits[1])
 
 
-def test_fast_sampler_agrees_with_the_modules():
+@pytest.mark.parametrize("form", [{}, {"num_heads": 2}, {"query": "two_token"}])
+def test_fast_sampler_agrees_with_the_modules(form):
     torch.manual_seed(2)
-    net = SkillActionNet(obs_dim=5, action_dim=3)
+    net = SkillActionNet(obs_dim=5, action_dim=3, **form)
+    with torch.no_grad():
+        net.skill_logits.weight.mul_(300.0)  # skills that matter
     obs, prev = torch.randn(64, 5), torch.randint(0, 5, (64,))
     gumbel, noise = -(-torch.rand(64, 4).log()).log(), torch.randn(64, 3)
+    skill, action = skill_action_sampler(net)(
+        obs.numpy(), prev.numpy(), gumbel.numpy(), noise.numpy()
+    )
     with torch.no_grad():
-        skill, action = skill_action_sampler(net)(obs, prev, gumbel, noise)
         expected_skill = (net.skill_logits_of(obs, prev) + gumbel).argmax(-1)
         mean, std = net.action_of(obs, expected_skill)
-    assert torch.equal(skill, expected_skill)
-    torch.testing.assert_close(action, mean + std * noise, rtol=1e-5, atol=1e-6)
+    assert skill.dtype == np.int64 and action.dtype == np.float32
+    assert len(set(skill.tolist())) > 1
+    np.testing.assert_array_equal(skill, expected_skill.numpy())
+    torch.testing.assert_close(torch.from_numpy(action), mean + std * noise, rtol=1e-5, atol=1e-6)
 
 
 def test_gumbel_skills_follow_the_skill_policy():
@@ -82,10 +91,12 @@ def test_gumbel_skills_follow_the_skill_policy():
         net.skill_logits.weight.mul_(800.0)  # a skill policy far from uniform
         obs, prev = torch.randn(1, 3).expand(40_000, 3), torch.full((40_000,), 4)
         gumbel = -(-torch.rand(40_000, 4, generator=torch.Generator().manual_seed(5)).log()).log()
-        skill, _ = skill_action_sampler(net)(obs, prev, gumbel, torch.zeros(40_000, 1))
+        skill, _ = skill_action_sampler(net)(
+            obs.numpy(), prev.numpy(), gumbel.numpy(), np.zeros((40_000, 1), np.float32)
+        )
         probs = net.skill_logits_of(obs[:1], prev[:1]).softmax(-1)[0]
     assert probs.max() > 0.4 and probs.min() < 0.15
-    frequencies = torch.bincount(skill, minlength=4) / 40_000
+    frequencies = torch.bincount(torch.from_numpy(skill), minlength=4) / 40_000
     torch.testing.assert_close(frequencies, probs, rtol=0.0, atol=0.01)
 
 
@@ -97,10 +108,10 @@ def test_actor_sampler_agrees_with_the_module():
         net.actor_head.mean.weight.mul_(300.0)  # means away from 0, through the tanh
         obs, noise = torch.randn(50, 6), torch.randn(50, 2)
         mean, std = net.policy(obs)
-        action = actor_sampler(net)(obs, noise)
-    assert action.dtype == torch.float32 and action.shape == (50, 2)
+        action = actor_sampler(net)(obs.numpy(), noise.numpy())
+    assert action.dtype == np.float32 and action.shape == (50, 2)
     assert mean.abs().max() > 0.3
-    torch.testing.assert_close(action, mean + std * noise, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(torch.from_numpy(action), mean + std * noise, rtol=1e-5, atol=1e-6)
 
 
 def test_actor_critic_shapes():

@@ -72,6 +72,15 @@ def test_short_run_writes_every_file(tmp_path, algo, small_config):
     skills = (out / "skills.csv").read_text().splitlines()
     assert skills[0] == "env,episode,t,skill"
     assert len(skills) == (2049 if algo == "sa" else 1)
+    if algo == "sa":  # each episode's rows count t = 0, 1, … over its whole length
+        table = [tuple(int(v) for v in line.split(",")) for line in skills[1:]]
+        assert {skill for *_, skill in table} <= {0, 1, 2, 3}
+        lengths: dict[int, list[int]] = {}
+        for _, episode, t, _ in table:
+            lengths.setdefault(episode, []).append(t)
+        assert all(ts == list(range(len(ts))) for ts in lengths.values())
+        finished = [int(r["episode_length"]) for r in rows if r["kind"] == "episode"]
+        assert [len(lengths[e]) for e in range(len(finished))] == finished
     assert list((out / "tb").iterdir())
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
         "step_1024.pt",

@@ -12,6 +12,7 @@ from functools import partial
 import numpy as np
 import torch
 import torch.nn.functional as F
+from numpy.typing import NDArray
 from torch import nn
 
 __all__ = [
@@ -244,6 +245,14 @@ class SkillActionNet(nn.Module):
         return (probs * self.q_all(obs)).sum(-1)
 
 
+# sample(obs (B, D), previous skill (B,), Gumbel noise (B, M), normal noise (B, A)) →
+# (skill (B,), action (B, A)), all numpy
+SkillSampler = Callable[
+    [NDArray[np.float32], NDArray[np.int64], NDArray[np.float32], NDArray[np.float32]],
+    tuple[NDArray[np.int64], NDArray[np.float32]],
+]
+
+
 def _layers(body: MLP) -> list[tuple[torch.Tensor, torch.Tensor]]:
     return [(m.weight, m.bias) for m in body if isinstance(m, nn.Linear)]
 
@@ -261,7 +270,7 @@ def _numpy_layers(
 
 def actor_sampler(
     net: ActorCritic,
-) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+) -> Callable[[NDArray[np.float32], NDArray[np.float32]], NDArray[np.float32]]:
     """PPO's acting step, ``sample(obs, noise) -> mean + std·noise``, in numpy.
 
     The same function as ``net.policy``, valid while the parameters are unchanged; at one
@@ -273,21 +282,18 @@ def actor_sampler(
     with torch.no_grad():
         std = F.softplus(net.actor_head.std_param).float().numpy().copy()
 
-    def sample(obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        x = obs.numpy()
+    def sample(obs: NDArray[np.float32], noise: NDArray[np.float32]) -> NDArray[np.float32]:
+        x = obs
         for weight_t, bias in body:
             x = np.tanh(x @ weight_t + bias)
-        action = np.tanh(x @ mean_wt + mean_b) + std * noise.numpy()
-        return torch.from_numpy(action.astype(np.float32, copy=False))
+        return np.tanh(x @ mean_wt + mean_b) + std * noise
 
     return sample
 
 
 def skill_action_sampler(
     net: SkillActionNet,
-) -> Callable[
-    [torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]
-]:
+) -> SkillSampler:
     """A fast acting step of :class:`SkillActionNet`, valid while its parameters are unchanged.
 
     The same function as ``skill_logits_of`` then ``action_of``, rearranged for one environment
@@ -380,10 +386,13 @@ def skill_action_sampler(
     relu, exp, tanh = partial(np.maximum, 0.0), np.exp, np.tanh
 
     def sample(
-        obs: torch.Tensor, prev: torch.Tensor, gumbel: torch.Tensor, noise: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        product = obs.numpy() @ obs_w
-        scores = product[:, :m] + score_tab[prev.numpy()]  # eq. 2.34-2.35
+        obs: NDArray[np.float32],
+        prev: NDArray[np.int64],
+        gumbel: NDArray[np.float32],
+        noise: NDArray[np.float32],
+    ) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+        product = obs @ obs_w
+        scores = product[:, :m] + score_tab[prev]  # eq. 2.34-2.35
         weights = exp(scores - row_max(scores, axis=-1, keepdims=True))
         weights /= row_sum(weights, axis=-1, keepdims=True)
         centred = weights @ out_w + out_b
@@ -391,28 +400,30 @@ def skill_action_sampler(
         x = relu((centred @ skill_w) * inv_std + skill_b)  # eq. 2.36
         for weight_t, bias in skill_layers:
             x = relu(x @ weight_t + bias)
-        skill = np.argmax(x @ logits_w + (logits_b + gumbel.numpy()), -1)  # eq. 2.37
+        skill = np.argmax(x @ logits_w + (logits_b + gumbel), -1)  # eq. 2.37
         x = relu(product[:, m:] + first_tab[skill])
         for weight_t, bias in action_layers:
             x = relu(x @ weight_t + bias)
-        action = tanh(x @ mean_w + mean_b) + std_n * noise.numpy()  # eq. 2.38-2.39
-        return torch.from_numpy(skill), torch.from_numpy(action.astype(np.float32, copy=False))
+        return skill, tanh(x @ mean_w + mean_b) + std_n * noise  # eq. 2.38-2.39
 
     return sample
 
 
 def _module_sampler(
     net: SkillActionNet,
-) -> Callable[
-    [torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]
-]:
+) -> SkillSampler:
     """The general (multi-head) sampler through the modules."""
 
     def sample(
-        obs: torch.Tensor, prev: torch.Tensor, gumbel: torch.Tensor, noise: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        skill = (net.skill_logits_of(obs, prev) + gumbel).argmax(-1)
-        mean, std = net.action_of(obs, skill)
-        return skill, mean + std * noise
+        obs: NDArray[np.float32],
+        prev: NDArray[np.int64],
+        gumbel: NDArray[np.float32],
+        noise: NDArray[np.float32],
+    ) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+        with torch.no_grad():
+            obs_t, prev_t = torch.from_numpy(obs), torch.from_numpy(prev)
+            skill = (net.skill_logits_of(obs_t, prev_t) + torch.from_numpy(gumbel)).argmax(-1)
+            mean, std = net.action_of(obs_t, skill)
+            return skill.numpy(), (mean + std * torch.from_numpy(noise)).numpy()
 
     return sample

@@ -169,13 +169,14 @@ class OnPolicyAlgorithm:
     def _build(self) -> torch.nn.Module:
         raise NotImplementedError  # pragma: no cover - abstract
 
-    def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
-        """Per-step tensors the algorithm stores: name → (shape per env, dtype)."""
+    def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], type[np.generic]]]:
+        """Per-step arrays the algorithm stores: name → (shape per env, numpy dtype)."""
         raise NotImplementedError  # pragma: no cover - abstract
 
-    def _act(self, obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Sample actions for normalised observations (N, obs_dim); return them and the
-        per-step fields to store."""
+    def _act(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
+        """Sample actions (N, action_dim) for normalised observations (N, obs_dim); return
+        them and the per-step fields to store. Acting runs once per environment step, so it
+        works on numpy arrays: a tensor operation costs several times as much there."""
         raise NotImplementedError  # pragma: no cover - abstract
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
@@ -208,7 +209,7 @@ class OnPolicyAlgorithm:
             self.normalizer.update(flat)
         return torch.from_numpy(self.normalizer.normalize(flat))
 
-    def _step_noise(self) -> torch.Tensor:
+    def _step_noise(self) -> NDArray[np.float32]:
         """This step's pre-drawn standard normal numbers (N, action_dim); advances the step."""
         t = self._noise_index
         self._noise_index += 1
@@ -218,7 +219,7 @@ class OnPolicyAlgorithm:
         # one draw per rollout from the generator instead of one per step
         self._noises = torch.randn(
             (length, self.num_envs, self.action_dim), generator=self.generator
-        )
+        ).numpy()
         self._noise_index = 0
 
     def _normal_sample(self, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
@@ -276,8 +277,8 @@ class OnPolicyAlgorithm:
     def _collect(self, length: int, logger: RolloutLogger | None) -> dict[str, torch.Tensor]:
         n = self.num_envs
         fields = self._rollout_fields()
-        store = {
-            name: torch.zeros((length, n, *shape), dtype=dtype)
+        buffers = {
+            name: np.zeros((length, n, *shape), dtype=dtype)
             for name, (shape, dtype) in fields.items()
         }
         rewards = np.zeros((length, n))
@@ -292,11 +293,12 @@ class OnPolicyAlgorithm:
                 starting = np.flatnonzero(self._episode_start)
                 if starting.size:
                     self._on_episode_start(starting)
-                obs = self._normalized(obs_raw, update=True)
-                action, step_fields = self._act(obs)
+                flat = np.asarray(obs_raw, dtype=np.float64).reshape(n, -1)
+                self.normalizer.update(flat)
+                action, step_fields = self._act(self.normalizer.normalize(flat))
                 for name, value in step_fields.items():
-                    store[name][t] = value
-                env_action = np.clip(action.numpy().astype(np.float64), low, high)
+                    buffers[name][t] = value
+                env_action = np.clip(action.astype(np.float64), low, high)
                 obs_raw, reward, terminated, truncated, infos = self.envs.step(env_action)
                 done = np.logical_or(terminated, truncated)
                 rewards[t] = reward
@@ -313,6 +315,7 @@ class OnPolicyAlgorithm:
             self._obs = obs_raw
             self.num_timesteps += length * n
             last_values = self._state_value(self._normalized(obs_raw, update=False), np.arange(n))
+            store = {name: torch.from_numpy(array) for name, array in buffers.items()}
             self._complete_rollout(store)
         store["reward"] = torch.from_numpy(rewards.astype(np.float32))
         store["done"] = torch.from_numpy(dones.astype(np.float32))

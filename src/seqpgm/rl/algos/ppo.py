@@ -30,13 +30,10 @@ class PPO(OnPolicyAlgorithm):
     def _build(self) -> ActorCritic:
         return ActorCritic(self.obs_dim, self.action_dim, tuple(self.config.hidden))
 
-    def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
-        return {
-            "obs": ((self.obs_dim,), torch.float32),
-            "action": ((self.action_dim,), torch.float32),
-        }
+    def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], type[np.generic]]]:
+        return {"obs": ((self.obs_dim,), np.float32), "action": ((self.action_dim,), np.float32)}
 
-    def _act(self, obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _act(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
         action = self._sampler(obs, self._step_noise())
         return action, {"obs": obs, "action": action}
 

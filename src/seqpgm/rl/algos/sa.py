@@ -95,7 +95,7 @@ class SkillAction(OnPolicyAlgorithm):
     def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
         super().__init__(env, seed, num_envs, **hparams)
         self.start_index = self.config.num_skills
-        self._prev_skill = torch.full((num_envs,), self.start_index, dtype=torch.long)
+        self._prev_skill = np.full(num_envs, self.start_index, dtype=np.int64)
         self._skill_t = np.zeros(num_envs, dtype=np.int64)
         # The thesis form's update takes the hand-written gradient of ``_sa_gradients`` (the
         # same loss, several times faster than autograd at minibatch 64); False forces autograd.
@@ -114,30 +114,25 @@ class SkillAction(OnPolicyAlgorithm):
             c.state_dependent_std,
         )
 
-    def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], torch.dtype]]:
+    def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], type[np.generic]]]:
         return {
-            "obs": ((self.obs_dim,), torch.float32),
-            "prev_skill": ((), torch.long),
-            "skill": ((), torch.long),
-            "action": ((self.action_dim,), torch.float32),
+            "obs": ((self.obs_dim,), np.float32),
+            "prev_skill": ((), np.int64),
+            "skill": ((), np.int64),
+            "action": ((self.action_dim,), np.float32),
         }
 
     def _on_episode_start(self, env_index: NDArray[np.int64]) -> None:
-        self._prev_skill[torch.from_numpy(env_index)] = self.start_index
+        self._prev_skill[env_index] = self.start_index
         self._skill_t[env_index] = 0
 
-    def _act(self, obs: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _act(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
         prev = self._prev_skill
         gumbel = self._gumbels[self._noise_index]
         skill, action = self._sampler(obs, prev, gumbel, self._step_noise())
         fields = {"obs": obs, "prev_skill": prev, "skill": skill, "action": action}
-        if self._logger is not None:
-            self._logger.skills(
-                np.arange(obs.shape[0]),
-                self._episodes_done.copy(),
-                self._skill_t.copy(),
-                skill.numpy(),
-            )
+        if self._logger is not None:  # skills.csv rows, written once per rollout
+            self._skill_log.append((self._episodes_done.copy(), self._skill_t.copy()))
         self._skill_t += 1
         self._prev_skill = skill
         return action, fields
@@ -147,7 +142,8 @@ class SkillAction(OnPolicyAlgorithm):
         uniform = torch.rand(
             (length, self.num_envs, self.config.num_skills), generator=self.generator
         )
-        self._gumbels = -(-uniform.clamp(min=torch.finfo(uniform.dtype).tiny).log()).log()
+        tiny = torch.finfo(uniform.dtype).tiny
+        self._gumbels = (-(-uniform.clamp(min=tiny).log()).log()).numpy()
         super()._draw_rollout_noise(length)
         self._sampler = skill_action_sampler(self.net)  # parameters are fixed for the rollout
         self._skill_log: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
@@ -180,7 +176,7 @@ class SkillAction(OnPolicyAlgorithm):
 
     def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
         # V[s, ô_t]: the next skill would be drawn given the skill just used
-        return self.net.arrival_value(obs, self._prev_skill[torch.from_numpy(env_index)])
+        return self.net.arrival_value(obs, torch.from_numpy(self._prev_skill[env_index]))
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         c = self.config
@@ -309,10 +305,10 @@ class SkillAction(OnPolicyAlgorithm):
 
     def _extra_state(self) -> dict[str, Any]:
         return {
-            "prev_skill": self._prev_skill.clone(),
+            "prev_skill": torch.from_numpy(self._prev_skill.copy()),
             "skill_t": torch.from_numpy(self._skill_t.copy()),
         }
 
     def _load_extra_state(self, state: dict[str, Any]) -> None:
-        self._prev_skill = state["prev_skill"].clone()
+        self._prev_skill = state["prev_skill"].numpy().astype(np.int64)
         self._skill_t = state["skill_t"].numpy().copy()
