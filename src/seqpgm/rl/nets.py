@@ -302,12 +302,14 @@ def skill_action_sampler(
     * the chain query → attention query → keys (eq. 2.35-2.34) has no nonlinearity, so the
       attention scores are ``s_t·P + T[o_{t−1}]`` with P and the table T over the M + 1
       previous-skill contexts computed once per rollout;
-    * the value projection is folded into the output projection; the decoder's first layer
-      splits into ``s_t·W_sᵀ`` and a table over the M skill contexts;
-    * the rest runs as numpy operations on the parameters' own memory.
+    * the value projection is folded into the output projection, LayerNorm's centring into
+      the same product and its affine map into the first skill layer; the decoder's first
+      layer splits into ``s_t·W_sᵀ`` and a table over the M skill contexts;
+    * everything runs as numpy operations on float32 copies of the weights (folded in
+      float64), taken when the sampler is made.
 
-    Results agree with the module path up to floating-point rounding; the update recomputes
-    every log-probability with the module path.
+    Results agree with the module path up to float32 rounding; the update recomputes every
+    log-probability with the module path.
 
     Returns ``sample(obs, prev_skill, gumbel, noise) -> (skill, action)``: the skill is
     ``argmax(logits + gumbel)`` (Gumbel noise (B, M): a draw from the skill policy), the action

@@ -1,8 +1,8 @@
 """The Skill-Action minibatch loss with its gradient written out by hand.
 
 With minibatches of 64 an autograd node costs several times its arithmetic on a CPU: on
-HalfCheetah-v5 an SA minibatch took 1.7 ms through autograd and takes 1.0 ms here (PPO's,
-through autograd, 0.85 ms). This module computes the same loss as
+HalfCheetah-v5 an SA minibatch took 1.7 ms through autograd and takes 0.95 ms here (PPO's,
+through autograd, 0.83 ms). This module computes the same loss as
 :meth:`SkillAction._minibatch_loss` for the thesis form (the attention query of eq. 2.35, one
 head, a state-independent std) in no-grad tensor ops, keeps what the backward pass needs,
 and writes dLoss/dθ into the parameters' ``.grad`` tensors. ``tests/rl/test_sa_gradients.py``
