@@ -203,11 +203,16 @@ class OnPolicyAlgorithm:
         pass
 
     # -- acting ---------------------------------------------------------------------------------
-    def _normalized(self, obs: NDArray[np.float64], update: bool) -> torch.Tensor:
+    def _normalized_array(self, obs: NDArray[np.float64], update: bool) -> NDArray[np.float32]:
+        """Flattened, normalised observations (N, obs_dim); ``update`` first merges them into
+        the running statistics."""
         flat = np.asarray(obs, dtype=np.float64).reshape(obs.shape[0], -1)
         if update:
             self.normalizer.update(flat)
-        return torch.from_numpy(self.normalizer.normalize(flat))
+        return self.normalizer.normalize(flat)
+
+    def _normalized(self, obs: NDArray[np.float64], update: bool) -> torch.Tensor:
+        return torch.from_numpy(self._normalized_array(obs, update))
 
     def _step_noise(self) -> NDArray[np.float32]:
         """This step's pre-drawn standard normal numbers (N, action_dim); advances the step."""
@@ -293,9 +298,7 @@ class OnPolicyAlgorithm:
                 starting = np.flatnonzero(self._episode_start)
                 if starting.size:
                     self._on_episode_start(starting)
-                flat = np.asarray(obs_raw, dtype=np.float64).reshape(n, -1)
-                self.normalizer.update(flat)
-                action, step_fields = self._act(self.normalizer.normalize(flat))
+                action, step_fields = self._act(self._normalized_array(obs_raw, update=True))
                 for name, value in step_fields.items():
                     buffers[name][t] = value
                 env_action = np.clip(action.astype(np.float64), low, high)
