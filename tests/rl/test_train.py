@@ -188,6 +188,12 @@ def _finished_ppo_run(out, config):
     return out
 
 
+def _resume(out, algo="ppo", *extra):
+    """``seqpgm rl train --resume`` of the run in ``out`` to 512 steps."""
+    args = ["--algo", algo, "--env", ENV, "--steps", "512", *extra]
+    return run_cli("train", *args, "--out", str(out), "--resume", "--no-progress")
+
+
 def test_out_with_another_run_is_kept(tmp_path, small_config):
     out = _finished_ppo_run(tmp_path / "run", small_config)
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
@@ -196,39 +202,13 @@ def test_out_with_another_run_is_kept(tmp_path, small_config):
     )
     _assert_one_line_error(proc, "--resume")
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
-    proc = run_cli(
-        "train",
-        "--algo",
-        "sa",
-        "--env",
-        ENV,
-        "--steps",
-        "512",
-        "--out",
-        str(out),
-        "--resume",
-        "--no-progress",
-    )
-    _assert_one_line_error(proc, "algo")
+    _assert_one_line_error(_resume(out, "sa"), "algo")
 
 
 def test_corrupt_checkpoint_is_reported_and_kept(tmp_path, small_config):
     out = _finished_ppo_run(tmp_path / "run", small_config)
     (out / "checkpoint.pt").write_bytes(b"garbage")
-    proc = run_cli(
-        "train",
-        "--algo",
-        "ppo",
-        "--env",
-        ENV,
-        "--steps",
-        "512",
-        "--out",
-        str(out),
-        "--resume",
-        "--no-progress",
-    )
-    _assert_one_line_error(proc, "cannot be read")
+    _assert_one_line_error(_resume(out), "cannot be read")
     assert (out / "checkpoint.pt").read_bytes() == b"garbage"
     (out / "final.pt").write_bytes(b"garbage")
     (out / "checkpoint.pt").unlink()
@@ -245,8 +225,7 @@ def test_checkpoint_that_does_not_fit_is_reported_and_kept(tmp_path, small_confi
     group["params"] = list(range(8))
     torch.save(state, out / "checkpoint.pt")
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
-    args = ["--algo", "ppo", "--env", ENV, "--steps", "512", "--config", str(small_config)]
-    proc = run_cli("train", *args, "--out", str(out), "--resume", "--no-progress")
+    proc = _resume(out, "ppo", "--config", str(small_config))
     _assert_one_line_error(proc, "does not fit this ppo agent")
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
