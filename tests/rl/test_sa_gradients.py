@@ -8,7 +8,6 @@ from seqpgm.rl.algos._sa_gradients import (
     STAT_NAMES,
     GradientPlan,
     Minibatch,
-    analytic_gradients_apply,
     loss_and_gradients,
 )
 from seqpgm.rl.nets import SkillActionNet, gaussian_log_prob
@@ -86,13 +85,13 @@ def test_gradient_equals_autograd(obs_dim, action_dim, skills, embed, hidden, co
 
 
 def test_other_forms_fall_back_to_autograd():
-    assert analytic_gradients_apply(SkillActionNet(3, 1))
+    assert SkillActionNet(3, 1).is_thesis_form
     for net in (
         SkillActionNet(3, 1, query="two_token"),
         SkillActionNet(3, 1, num_heads=2),
         SkillActionNet(3, 1, state_dependent_std=True),
     ):
-        assert not analytic_gradients_apply(net)
+        assert not net.is_thesis_form
         with pytest.raises(ValueError, match="thesis form"):
             GradientPlan(net)
 

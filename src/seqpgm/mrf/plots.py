@@ -93,7 +93,8 @@ def save_envelopes(
     for ax, (caption, env) in zip(axes[0], envelopes, strict=True):
         values = np.asarray(env(grid))
         ax.plot(grid, values, color="tab:blue", lw=2, label="ψ(W)")
-        for a, b in zip(env.reduced().a, env.reduced().b, strict=True):
+        reduced = env.reduced()
+        for a, b in zip(reduced.a, reduced.b, strict=True):
             ax.plot(grid, a * grid + b, color="tab:blue", lw=0.6, alpha=0.35)
         ax.scatter(
             clique_values,

@@ -192,6 +192,16 @@ class SkillActionNet(nn.Module):
         self.critic_head = layer_init(nn.Linear(self.critic_body.out_dim, 1), 1e-3)
 
     @property
+    def is_thesis_form(self) -> bool:
+        """The thesis' form: eq. 2.35's query, one attention head, a state-independent std
+        (the fast acting step and the hand-written update gradient cover this form only)."""
+        return (
+            self.query_mode == "thesis"
+            and self.attention.num_heads == 1
+            and self.action_head.std_layer is None
+        )
+
+    @property
     def skills(self) -> torch.Tensor:
         """W_S, shape (M, E) (a view of the parameter ``contexts``)."""
         return self.contexts[: self.num_skills]
@@ -315,11 +325,7 @@ def skill_action_sampler(
     ``argmax(logits + gumbel)`` (Gumbel noise (B, M): a draw from the skill policy), the action
     ``mean + std·noise``.
     """
-    if (
-        net.attention.num_heads != 1
-        or net.query_mode != "thesis"
-        or net.action_head.std_layer is not None
-    ):
+    if not net.is_thesis_form:
         return _module_sampler(net)
     att = net.attention
     embed, obs_dim = att.embed_dim, net.query.in_features - att.embed_dim

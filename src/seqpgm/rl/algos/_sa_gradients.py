@@ -27,7 +27,6 @@ __all__ = [
     "STAT_NAMES",
     "GradientPlan",
     "Minibatch",
-    "analytic_gradients_apply",
     "loss_and_gradients",
 ]
 
@@ -60,15 +59,6 @@ class Minibatch:
     skill_advantage: torch.Tensor  # (B,)
     action_advantage: torch.Tensor  # (B,)
     action_return: torch.Tensor  # (B,)
-
-
-def analytic_gradients_apply(net: SkillActionNet) -> bool:
-    """Whether :func:`loss_and_gradients` covers this network (the thesis form)."""
-    return (
-        net.query_mode == "thesis"
-        and net.attention.num_heads == 1
-        and net.action_head.std_layer is None
-    )
 
 
 @dataclass
@@ -128,7 +118,7 @@ class GradientPlan:
     """
 
     def __init__(self, net: SkillActionNet) -> None:
-        if not analytic_gradients_apply(net):
+        if not net.is_thesis_form:
             raise ValueError("the hand-written gradient covers the thesis form of SA only")
 
         def body(seq: nn.Sequential) -> list[_Layer]:

@@ -30,7 +30,6 @@ from seqpgm.rl.algos._sa_gradients import (
     STAT_NAMES,
     GradientPlan,
     Minibatch,
-    analytic_gradients_apply,
     loss_and_gradients,
 )
 from seqpgm.rl.algos.base import OnPolicyAlgorithm, OnPolicyConfig
@@ -194,9 +193,7 @@ class SkillAction(OnPolicyAlgorithm):
         action_adv = normalize_advantages(action_adv.reshape(size))
         action_returns = action_returns.reshape(size)
         plan = (
-            GradientPlan(self.net)
-            if self.analytic_gradients and analytic_gradients_apply(self.net)
-            else None
+            GradientPlan(self.net) if self.analytic_gradients and self.net.is_thesis_form else None
         )
         # one gather per minibatch instead of nine: the fields packed side by side
         d, a = self.obs_dim, self.action_dim
