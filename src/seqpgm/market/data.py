@@ -38,6 +38,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, DataError
 
 __all__ = [
@@ -758,11 +759,7 @@ class LoadPolicy:
                 if not sep:
                     raise ConfigError(f"policy {item!r} must look like KEY=VALUE, e.g. gaps=ffill")
                 pairs[key.strip()] = value.strip()
-        unknown = sorted(set(pairs) - set(_CHOICES))
-        if unknown:
-            raise ConfigError(
-                f"unknown policy key(s) {', '.join(unknown)}; valid keys: {', '.join(_CHOICES)}"
-            )
+        check_known_keys(pairs, _CHOICES, "load policy", what="policy key")
         return cls(**pairs)
 
     def to_dict(self) -> dict[str, str]:

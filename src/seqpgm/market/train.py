@@ -42,6 +42,7 @@ from torch import nn
 
 from seqpgm import __version__
 from seqpgm._util.io import atomic_write, output_dir, write_json
+from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.market.data import (
     LABELS,
@@ -159,10 +160,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any], where: str = "config") -> TrainConfig:
         """Inverse of :meth:`to_dict`; unknown keys are a ConfigError."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}")
+        check_known_keys(values, (f.name for f in dataclasses.fields(cls)), where)
         try:
             return cls(**values)
         except TypeError as exc:

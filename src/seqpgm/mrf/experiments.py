@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from seqpgm._util.io import output_dir, write_json
+from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError
 from seqpgm.mrf.datasets import CHECKERBOARD_KINDS, checkerboard
 from seqpgm.mrf.learning import EnvelopeSSVM, LatentSSVM
@@ -80,11 +81,7 @@ _RUN_KEYS = {"kinds", "methods", "seeds"}
 
 def _section(cls: type, values: Mapping[str, Any], where: str) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - set(fields))
-    if unknown:
-        raise ConfigError(
-            f"{where}: unknown key(s) {', '.join(unknown)}; valid keys: {', '.join(fields)}"
-        )
+    check_known_keys(values, fields, where)
     converted: dict[str, Any] = {}
     for name, value in values.items():
         default = getattr(cls(), name)
@@ -137,11 +134,7 @@ def load_config(path: str | os.PathLike[str]) -> tuple[CheckerboardConfig, dict[
             raise ConfigError(f"{source}: [{name}] must be a table")
         sections[name] = _section(cls, values, f"{source} [{name}]")
     run = data.get("run", {})
-    bad = sorted(set(run) - _RUN_KEYS)
-    if bad:
-        raise ConfigError(
-            f"{source} [run]: unknown key(s) {', '.join(bad)}; valid: kinds, methods, seeds"
-        )
+    check_known_keys(run, _RUN_KEYS, f"{source} [run]")
     return CheckerboardConfig(**sections), dict(run)
 
 

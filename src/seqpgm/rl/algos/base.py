@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.rl.normalize import RunningNormalizer
 
@@ -77,12 +78,7 @@ class OnPolicyConfig:
     def from_dict(cls, values: dict[str, Any], where: str = "config") -> OnPolicyConfig:
         """Build from a mapping; unknown keys are an error that lists the valid ones."""
         fields = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - fields)
-        if unknown:
-            raise ConfigError(
-                f"{where}: unknown key(s) {', '.join(unknown)} for {cls.__name__}; valid keys: "
-                f"{', '.join(sorted(fields))}"
-            )
+        check_known_keys(values, fields, f"{where} ({cls.__name__})")
         values = dict(values)
         if "hidden" in values:
             values["hidden"] = tuple(values["hidden"])
