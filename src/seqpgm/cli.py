@@ -14,7 +14,7 @@ from typing import Annotated
 import typer
 
 from seqpgm import __version__
-from seqpgm.errors import SeqpgmError
+from seqpgm.errors import Interrupted, SeqpgmError
 from seqpgm.market._cli import app as market_app
 from seqpgm.mrf._cli import app as mrf_app
 from seqpgm.rl._cli import app as rl_app
@@ -97,6 +97,9 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``seqpgm`` script and of ``python -m seqpgm``."""
     try:
         app(args=argv, prog_name="seqpgm")
+    except Interrupted as exc:
+        typer.echo(f"seqpgm: {exc}", err=True)
+        sys.exit(128 + exc.signal_number)
     except SeqpgmError as exc:
         typer.echo(f"seqpgm: error: {exc}", err=True)
         sys.exit(1)

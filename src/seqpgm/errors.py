@@ -14,6 +14,7 @@ __all__ = [
     "DataError",
     "DependencyError",
     "InputError",
+    "Interrupted",
     "NotFittedError",
     "SeqpgmError",
     "SolverError",
@@ -51,3 +52,15 @@ class SolverError(BackendError):
 class NotFittedError(SeqpgmError, AttributeError):
     """A learner's ``predict`` (or another method that needs learned state) was called before
     ``fit``."""
+
+
+class Interrupted(SeqpgmError):
+    """A run was stopped by SIGINT (Ctrl-C) or SIGTERM after saving what it had.
+
+    The message says where it stopped and how to resume. The command line exits with status
+    128 + :attr:`signal_number` (130 for Ctrl-C, 143 for SIGTERM), as shells do.
+    """
+
+    def __init__(self, message: str, signal_number: int) -> None:
+        super().__init__(message)
+        self.signal_number = signal_number
