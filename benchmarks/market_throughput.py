@@ -51,7 +51,7 @@ def _throughput(args: tuple[str, str, str, int, int]) -> dict:
 
     from seqpgm.market.data import load_bars, make_dataset
     from seqpgm.market.models import DEFAULT_HIDDEN, build_model
-    from seqpgm.market.train import TrainConfig, _Windows
+    from seqpgm.market.training import TrainConfig, _Windows
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -105,7 +105,7 @@ def _throughput(args: tuple[str, str, str, int, int]) -> dict:
 def _runs(data: str, out: Path, threads: int) -> list[dict]:
     import torch
 
-    from seqpgm.market.train import TrainConfig, train
+    from seqpgm.market.training import TrainConfig, train
 
     torch.set_num_threads(threads)
     rows = []

@@ -1,7 +1,7 @@
 """Final training returns of SA and PPO at 1M steps (long: hours; not part of CI).
 
 For every (env, algo, seed) one run directory under ``--root`` (default ``runs/returns``) is
-trained with ``seqpgm.rl.train`` (resumed if it was interrupted, skipped if finished). The
+trained with ``seqpgm.rl.training`` (resumed if it was interrupted, skipped if finished). The
 final return is the mean of the last 20 training episodes (thesis §3.1). Prints one JSON line
 per finished run and one per (env, algo) with mean ± std over seeds, beside the thesis'
 anchors (gym v2, SA / PPO at 1M steps).
@@ -33,7 +33,7 @@ def final_return(run: Path, window: int = 20) -> float:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from seqpgm.rl.train import train
+    from seqpgm.rl.training import train
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v5", "Swimmer-v5"])

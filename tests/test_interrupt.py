@@ -20,6 +20,6 @@ def test_signal_sets_the_request_and_handlers_are_restored(sig):
 
 
 def test_a_second_signal_stops_at_once():
-    with stop_requests(), pytest.raises(KeyboardInterrupt):  # noqa: PT012
+    with stop_requests(), pytest.raises(KeyboardInterrupt):
         os.kill(os.getpid(), signal.SIGTERM)
         os.kill(os.getpid(), signal.SIGTERM)

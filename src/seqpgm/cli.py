@@ -14,7 +14,7 @@ from typing import Annotated
 import typer
 
 from seqpgm import __version__
-from seqpgm.errors import Interrupted, SeqpgmError
+from seqpgm.errors import InterruptedRunError, SeqpgmError
 from seqpgm.market._cli import app as market_app
 from seqpgm.mrf._cli import app as mrf_app
 from seqpgm.rl._cli import app as rl_app
@@ -81,7 +81,7 @@ def demo(
 def _rl_demo(out: Path) -> None:
     import shutil
 
-    from seqpgm.rl.train import evaluate, train
+    from seqpgm.rl.training import evaluate, train
 
     shutil.rmtree(out, ignore_errors=True)  # the demo's own run, replaced each time
     summary = train("sa", "InvertedPendulum-v5", 20_480, 0, out, progress=False)
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``seqpgm`` script and of ``python -m seqpgm``."""
     try:
         app(args=argv, prog_name="seqpgm")
-    except Interrupted as exc:
+    except InterruptedRunError as exc:
         typer.echo(f"seqpgm: {exc}", err=True)
         sys.exit(128 + exc.signal_number)
     except SeqpgmError as exc:

@@ -14,7 +14,7 @@ __all__ = [
     "DataError",
     "DependencyError",
     "InputError",
-    "Interrupted",
+    "InterruptedRunError",
     "NotFittedError",
     "SeqpgmError",
     "SolverError",
@@ -54,7 +54,7 @@ class NotFittedError(SeqpgmError, AttributeError):
     ``fit``."""
 
 
-class Interrupted(SeqpgmError):
+class InterruptedRunError(SeqpgmError):
     """A run was stopped by SIGINT (Ctrl-C) or SIGTERM after saving what it had.
 
     The message says where it stopped and how to resume. The command line exits with status

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from seqpgm.market.data import Bars, load_bars, make_dataset
-from seqpgm.market.train import TrainConfig, train
+from seqpgm.market.training import TrainConfig, train
 from tests.market import tiny_bars, write_bars
 
 

@@ -1,9 +1,10 @@
 """Turning SIGINT / SIGTERM into a request that a training loop honours at a safe point.
 
-A training loop asks :attr:`StopRequest.signal_number` between updates (or batches); when it is
-set, the loop saves a checkpoint and raises :class:`seqpgm.errors.Interrupted`. Stopping at a safe
-point, not inside the signal handler, is what keeps a checkpoint consistent. A second signal
-while the first is pending stops at once (``KeyboardInterrupt``), for a loop that is stuck.
+A training loop asks :attr:`StopRequest.signal_number` between updates (or batches); when it
+is set, the loop saves a checkpoint and raises :class:`seqpgm.errors.InterruptedRunError`.
+Stopping at a safe point, not inside the signal handler, keeps a checkpoint consistent. A
+second signal while the first is pending stops at once (``KeyboardInterrupt``), for a loop
+that is stuck.
 """
 
 from __future__ import annotations

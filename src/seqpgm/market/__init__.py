@@ -23,35 +23,46 @@ TrainConfig, train, evaluate, load_run, Run
 binary_metrics, grouped_metrics
     Accuracy, precision, recall and F1 with 'up' positive.
 
-torch is imported only when a model, :func:`train` or :func:`evaluate` is first used.
+Every name is imported on first use: pandas, scipy and torch load only when needed.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-from seqpgm.market.data import (
-    Bars,
-    LoadPolicy,
-    MarketDataset,
-    Panel,
-    Problem,
-    Scaler,
-    Sectors,
-    ValidationReport,
-    load_bars,
-    make_dataset,
-    make_panel,
-    read_sectors,
-    validate_bars,
-)
-from seqpgm.market.indicators import FEATURE_SETS, INDICATORS, compute_indicators, feature_frame
-from seqpgm.market.metrics import binary_metrics, grouped_metrics
-from seqpgm.market.synthetic import PlantedStructure, SyntheticMarket, synthesize, write_synthetic
+from seqpgm._util.lazy import lazy_attributes
 
 if TYPE_CHECKING:
+    from seqpgm.market.data import (
+        Bars,
+        LoadPolicy,
+        MarketDataset,
+        Panel,
+        Problem,
+        Scaler,
+        Sectors,
+        ValidationReport,
+        load_bars,
+        make_dataset,
+        make_panel,
+        read_sectors,
+        validate_bars,
+    )
+    from seqpgm.market.indicators import (
+        FEATURE_SETS,
+        INDICATORS,
+        compute_indicators,
+        feature_frame,
+    )
+    from seqpgm.market.metrics import binary_metrics, grouped_metrics
     from seqpgm.market.models import ALSTM, DARNN, LSTM, build_model
-    from seqpgm.market.train import Run, TrainConfig, evaluate, load_run, train
+    from seqpgm.market.synthetic import (
+        PlantedStructure,
+        SyntheticMarket,
+        synthesize,
+        write_synthetic,
+    )
+    from seqpgm.market.training import Run, TrainConfig, evaluate, load_run, train
 
 __all__ = [
     "ALSTM",
@@ -88,23 +99,37 @@ __all__ = [
     "write_synthetic",
 ]
 
-_LAZY = {
-    "ALSTM": "seqpgm.market.models",
-    "DARNN": "seqpgm.market.models",
-    "LSTM": "seqpgm.market.models",
-    "build_model": "seqpgm.market.models",
-    "Run": "seqpgm.market.train",
-    "TrainConfig": "seqpgm.market.train",
-    "evaluate": "seqpgm.market.train",
-    "load_run": "seqpgm.market.train",
-    "train": "seqpgm.market.train",
+_DEFINED_IN = {
+    **dict.fromkeys(
+        [
+            "Bars",
+            "LoadPolicy",
+            "MarketDataset",
+            "Panel",
+            "Problem",
+            "Scaler",
+            "Sectors",
+            "ValidationReport",
+            "load_bars",
+            "make_dataset",
+            "make_panel",
+            "read_sectors",
+            "validate_bars",
+        ],
+        "seqpgm.market.data",
+    ),
+    **dict.fromkeys(
+        ["FEATURE_SETS", "INDICATORS", "compute_indicators", "feature_frame"],
+        "seqpgm.market.indicators",
+    ),
+    **dict.fromkeys(["binary_metrics", "grouped_metrics"], "seqpgm.market.metrics"),
+    **dict.fromkeys(["ALSTM", "DARNN", "LSTM", "build_model"], "seqpgm.market.models"),
+    **dict.fromkeys(
+        ["PlantedStructure", "SyntheticMarket", "synthesize", "write_synthetic"],
+        "seqpgm.market.synthetic",
+    ),
+    **dict.fromkeys(
+        ["Run", "TrainConfig", "evaluate", "load_run", "train"], "seqpgm.market.training"
+    ),
 }
-
-
-def __getattr__(name: str) -> Any:
-    # torch takes seconds to import: the data tools should not pay for it.
-    if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'seqpgm.market' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_attributes(__name__, _DEFINED_IN)

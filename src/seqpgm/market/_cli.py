@@ -133,8 +133,8 @@ def train(
 ) -> None:
     """Train a baseline (table 5.2) and evaluate it on the last days."""
     from seqpgm.market.data import LoadPolicy
-    from seqpgm.market.train import TrainConfig
-    from seqpgm.market.train import train as run_training
+    from seqpgm.market.training import TrainConfig
+    from seqpgm.market.training import train as run_training
 
     if threads is not None:
         import torch
@@ -173,7 +173,7 @@ def evaluate(
     ] = None,
 ) -> None:
     """Evaluate a trained run: accuracy, precision, recall, F1 (up positive), per symbol."""
-    from seqpgm.market.train import evaluate as run_evaluation
+    from seqpgm.market.training import evaluate as run_evaluation
 
     run_evaluation(run, data, split.value, out, echo=typer.echo)
 
@@ -185,8 +185,8 @@ def run_market_demo(out: Path, epochs: int = 2) -> dict:
     demo outputs; takes a few seconds.
     """
     from seqpgm.market.synthetic import write_synthetic
-    from seqpgm.market.train import RUN_FILES, TrainConfig
-    from seqpgm.market.train import train as run_training
+    from seqpgm.market.training import RUN_FILES, TrainConfig
+    from seqpgm.market.training import train as run_training
 
     data = out / "data"
     write_synthetic(data, overwrite=True, n_sectors=2, stocks_per_sector=4, days=5, seed=0)

@@ -11,11 +11,20 @@ make_env
     Vector environments for gymnasium ids with Box actions and ``dmc:domain/task``.
 train, evaluate
     One run with its directory (logs, checkpoints, resume), and the evaluation of a run.
+
+torch and gymnasium are imported when one of these is first used.
 """
 
-from seqpgm.rl.algos import PPO, OnPolicyConfig, SkillAction, SkillActionConfig
-from seqpgm.rl.envs import make_env
-from seqpgm.rl.train import evaluate, train
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from seqpgm._util.lazy import lazy_attributes
+
+if TYPE_CHECKING:
+    from seqpgm.rl.algos import PPO, OnPolicyConfig, SkillAction, SkillActionConfig
+    from seqpgm.rl.envs import make_env
+    from seqpgm.rl.training import evaluate, train
 
 __all__ = [
     "PPO",
@@ -26,3 +35,16 @@ __all__ = [
     "make_env",
     "train",
 ]
+
+__getattr__, __dir__ = lazy_attributes(
+    __name__,
+    {
+        "PPO": "seqpgm.rl.algos",
+        "OnPolicyConfig": "seqpgm.rl.algos",
+        "SkillAction": "seqpgm.rl.algos",
+        "SkillActionConfig": "seqpgm.rl.algos",
+        "make_env": "seqpgm.rl.envs",
+        "evaluate": "seqpgm.rl.training",
+        "train": "seqpgm.rl.training",
+    },
+)

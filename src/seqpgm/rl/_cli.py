@@ -37,7 +37,7 @@ def train_command(
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
 ) -> None:
     """Train one agent; writes config.json, progress.csv, skills.csv, tb/, checkpoints, final.pt."""
-    from seqpgm.rl.train import load_hparams, train
+    from seqpgm.rl.training import load_hparams, train
 
     summary = train(
         algo.value,
@@ -66,7 +66,7 @@ def eval_command(
     ] = False,
 ) -> None:
     """Evaluate a trained agent on fresh episodes; prints mean ± std return."""
-    from seqpgm.rl.train import evaluate
+    from seqpgm.rl.training import evaluate
 
     result = evaluate(run, episodes, deterministic)
     typer.echo(

@@ -94,7 +94,7 @@ class OnPolicyConfig:
 
 
 class RolloutLogger(Protocol):
-    """Receives what a training run reports; :mod:`seqpgm.rl.train` writes it to files."""
+    """Receives what a training run reports; :mod:`seqpgm.rl.training` writes it to files."""
 
     def episode(self, step: int, env_index: int, episode_return: float, length: int) -> None: ...
 

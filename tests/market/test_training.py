@@ -8,7 +8,7 @@ import torch
 from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.market._cli import run_market_demo
 from seqpgm.market.synthetic import write_synthetic
-from seqpgm.market.train import TrainConfig, evaluate, load_run, train
+from seqpgm.market.training import TrainConfig, evaluate, load_run, train
 
 QUIET = {"echo": lambda line: None, "progress": False}
 
