@@ -20,6 +20,7 @@ from seqpgm.mrf._cli import app as mrf_app
 from seqpgm.rl._cli import app as rl_app
 
 app = typer.Typer(
+    rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
     name="seqpgm",
     help="Skill-Action RL, higher-order MRFs and MRF-coupled stock prediction "
     "(the systems of the thesis 'Sequence learning using deep neural networks with "

@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 app = typer.Typer(
+    rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
     help="Stock movement prediction (thesis ch. 5): bar data, indicators, baselines.",
     no_args_is_help=True,
 )

@@ -10,6 +10,7 @@ import numpy as np
 import typer
 
 app = typer.Typer(
+    rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
     help="Binary MRFs with lower linear envelope potentials: inference and learning.",
     no_args_is_help=True,
 )

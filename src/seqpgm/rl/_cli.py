@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 app = typer.Typer(
+    rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
     help="Skill-Action and PPO on gymnasium and DeepMind Control tasks: train and evaluate.",
     no_args_is_help=True,
 )
