@@ -10,7 +10,20 @@ from seqpgm.cli import app
 
 runner = CliRunner()
 
-COMMANDS = [[], ["demo"], ["mrf"], ["mrf", "infer-checkerboard"], ["mrf", "checkerboard"]]
+COMMANDS = [
+    [],
+    ["demo"],
+    ["mrf"],
+    ["mrf", "infer-checkerboard"],
+    ["mrf", "checkerboard"],
+    ["rl"],
+    ["rl", "train"],
+    ["rl", "eval"],
+    ["market"],
+    ["market", "validate"],
+    ["market", "train"],
+    ["market", "evaluate"],
+]
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -18,6 +31,20 @@ def test_every_command_has_help(command):
     result = runner.invoke(app, [*command, "--help"])
     assert result.exit_code == 0, result.output
     assert "Usage" in result.output
+    assert "<bool>" not in result.output  # a flag takes no value
+
+
+def test_help_keeps_square_brackets():
+    result = runner.invoke(app, ["mrf", "checkerboard", "--help"])
+    assert "TOML with [board], [lssvm], [ssvm]" in " ".join(result.output.split())
+
+
+def test_cli_import_loads_no_heavy_module():
+    # what keeps `seqpgm --help` fast (timed in benchmarks/cli_startup.py)
+    heavy = ("torch", "gymnasium", "pandas", "scipy", "matplotlib")
+    probe = f"import sys, seqpgm.cli; print([m for m in {heavy!r} if m in sys.modules])"
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert proc.stdout.strip() == "[]"
 
 
 def test_version():
