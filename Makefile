@@ -8,7 +8,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.seqpgm-installed
 PYTEST_ARGS ?=
 
-.PHONY: install test lint demo bench clean
+.PHONY: install test lint demo bench mutation clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -21,8 +21,8 @@ $(STAMP): pyproject.toml | $(PY)
 install: $(STAMP)
 
 lint: install
-	$(VENV)/bin/ruff check src tests benchmarks
-	$(VENV)/bin/ruff format --check src tests benchmarks
+	$(VENV)/bin/ruff check src tests benchmarks tools
+	$(VENV)/bin/ruff format --check src tests benchmarks tools
 
 test: install lint
 	$(PY) -m pytest $(PYTEST_ARGS)
@@ -33,5 +33,13 @@ demo: install
 bench: install
 	@for script in benchmarks/*.py; do echo "# $$script" >&2; $(PY) $$script || exit 1; done
 
+# Mutation testing of the files listed in pyproject.toml [tool.mutmut] (long; not part of CI).
+# Prints the kill rate per file; docs/testing.md says how to read it.
+mutation: install
+	$(PY) -m pip install --quiet 'mutmut==3.8.1'
+	rm -rf mutants
+	$(VENV)/bin/mutmut run || true
+	$(PY) tools/mutation_report.py
+
 clean:
-	rm -rf $(VENV) demo-out .pytest_cache .ruff_cache
+	rm -rf $(VENV) demo-out mutants .pytest_cache .ruff_cache
