@@ -1,11 +1,14 @@
 """Learning on the checkerboards of thesis §4.4: accuracy, iterations, time (JSON lines).
 
-One object per board kind, with both methods' test accuracy (mean ± std over seeds), CCCP outer
-and cutting-plane inner iterations, fit seconds and active lines, next to the thesis' figures,
-and the targets:
+One object per board kind, with both methods' test accuracy (on a fresh board) and train
+accuracy (on the training board, as the author scored), mean ± std over seeds, CCCP outer and
+cutting-plane inner iterations, fit seconds and active lines, next to the thesis' figures and
+the accuracy of the labellings that need no learning (one colour, each square's majority or
+minority colour), and the targets:
 
 * monotonous: both methods ≥ 99.5 % test accuracy, LSSVM ≤ 3 active lines, LSSVM fit ≤ 10 s;
-* uniform: over 5 seeds, LSSVM's mean accuracy ≥ SSVM's (the thesis' headline claim).
+* uniform and banded (fig. 4.11 as described and as the author generated it): over 5 seeds,
+  LSSVM's mean accuracy ≥ SSVM's (the thesis' headline claim).
 
 Usage: ``python benchmarks/mrf_learning.py [--seeds 5] [--kinds monotonous uniform ...]``
 """
@@ -14,8 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 
+from seqpgm.mrf.datasets import CHECKERBOARD_KINDS
 from seqpgm.mrf.experiments import run_checkerboard
 
 # Thesis §4.4.2-4.4.4: iterations (LSSVM outer / inner, SSVM), active lines, "recovered" share.
@@ -33,6 +38,7 @@ THESIS = {
         "ssvm": {"n_inner": 75, "accuracy": "25-30 % recovered"},
     },
 }
+THESIS["banded"] = THESIS["uniform"]  # the same figure 4.11, as the author generated the board
 
 
 def _brief(summary: dict) -> dict:
@@ -55,6 +61,17 @@ def measure(kind: str, seeds: int) -> dict:
             method: [r["test_accuracy"] for r in results["runs"] if r["method"] == method]
             for method in ("lssvm", "ssvm")
         },
+        "per_seed_train_accuracy": {
+            method: [r["train_accuracy"] for r in results["runs"] if r["method"] == method]
+            for method in ("lssvm", "ssvm")
+        },
+        "reference_mean": {
+            board: {
+                key: round(statistics.fmean(r[board][key] for r in results["reference"]), 4)
+                for key in results["reference"][0][board]
+            }
+            for board in ("train", "test")
+        },
         "thesis": THESIS[kind],
     }
     lssvm_runs = [r for r in results["runs"] if r["method"] == "lssvm"]
@@ -65,7 +82,7 @@ def measure(kind: str, seeds: int) -> dict:
             "lssvm_active_lines_le_3": all(r["active_lines"] <= 3 for r in lssvm_runs),
             "lssvm_fit_le_10s": all(r["fit_seconds"] <= 10.0 for r in lssvm_runs),
         }
-    if kind == "uniform":
+    if kind in ("uniform", "banded"):
         lssvm_mean = summary["lssvm"]["test_accuracy"]["mean"]
         ssvm_mean = summary["ssvm"]["test_accuracy"]["mean"]
         row["targets"] = {
@@ -88,8 +105,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--kinds",
         nargs="+",
-        default=["monotonous", "unbalanced", "uniform"],
-        choices=["monotonous", "unbalanced", "uniform"],
+        default=list(CHECKERBOARD_KINDS),
+        choices=list(CHECKERBOARD_KINDS),
     )
     args = parser.parse_args(argv)
     for kind in args.kinds:

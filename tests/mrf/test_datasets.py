@@ -3,7 +3,7 @@ import pytest
 
 from seqpgm.errors import InputError
 from seqpgm.mrf import LowerLinearEnvelope
-from seqpgm.mrf.datasets import checkerboard, square_cliques
+from seqpgm.mrf.datasets import banded_shares, checkerboard, square_cliques
 
 
 def test_square_cliques_tile_the_grid():
@@ -90,3 +90,43 @@ def test_uniform_board_matches_fig_4_10():
 def test_black_majority_is_checked():
     with pytest.raises(InputError, match="black_majority"):
         checkerboard("unbalanced", black_majority=1.5)
+
+
+def test_banded_board_is_the_authors_uniform_board():
+    """Six row-major bands of 10/10/10/10/10/14 squares with 90/80/60/40/30/≈20 % ones."""
+    mrf, truth = checkerboard("banded", seed=0)
+    share = _square_white_shares(mrf, truth)
+    pixels = 16 * 16
+    np.testing.assert_array_equal(share[:10], np.rint(0.9 * pixels) / pixels)
+    np.testing.assert_array_equal(share[10:20], np.rint(0.8 * pixels) / pixels)
+    np.testing.assert_array_equal(share[20:30], np.rint(0.6 * pixels) / pixels)
+    np.testing.assert_array_equal(share[30:40], np.rint(0.4 * pixels) / pixels)
+    np.testing.assert_array_equal(share[40:50], np.rint(0.3 * pixels) / pixels)
+    last = share[50:]
+    assert last.size == 14 and np.unique(last).size > 5  # drawn per square
+    assert last.min() > 0.1 and last.max() < 0.35 and abs(last.mean() - 0.2) < 0.04
+    # pixels at random positions: no square is a solid block of rows
+    square = truth[mrf.cliques[0]].reshape(16, 16)
+    assert 0 < square[:2].sum() < 32 and 0 < square[-2:].sum() < 32
+    # the unaries follow eq. 4.35 as for every kind
+    x = mrf.unary[:, 1]
+    assert abs(x[truth == 0].mean() - 0.1) < 0.03 and abs(x[truth == 1].mean() + 0.1) < 0.03
+    # the reference labellings of docs/reproduction.md: ≈ 26 % minority, ≈ 51 % one colour
+    minority = np.minimum(share, 1 - share).mean()
+    assert 0.25 < minority < 0.275
+    assert 0.5 < max(truth.mean(), 1 - truth.mean()) < 0.53
+
+
+def test_banded_shares_scale_to_other_boards():
+    rng = np.random.default_rng(0)
+    shares = banded_shares(16, rng)
+    # band ends round(16·[10, 20, 30, 40, 50, 64]/64) = [2, 5, 8, 10, 12, 16]
+    np.testing.assert_array_equal(
+        shares[:12], [0.9] * 2 + [0.8] * 3 + [0.6] * 3 + [0.4] * 2 + [0.3] * 2
+    )
+    assert np.all((shares[12:] > 0.0) & (shares[12:] < 0.5))
+    small, truth = checkerboard("banded", size=32, square=8, seed=1)
+    assert small.n_cliques == 16
+    again, truth_again = checkerboard("banded", size=32, square=8, seed=1)
+    np.testing.assert_array_equal(truth, truth_again)
+    np.testing.assert_array_equal(small.unary, again.unary)

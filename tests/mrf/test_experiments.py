@@ -1,11 +1,23 @@
 import json
+import warnings
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from seqpgm.cli import app
 from seqpgm.errors import ConfigError, SeqpgmError
-from seqpgm.mrf.experiments import CheckerboardConfig, load_config, run_checkerboard
+from seqpgm.mrf import ConvergenceWarning
+from seqpgm.mrf.datasets import checkerboard
+from seqpgm.mrf.experiments import (
+    BoardConfig,
+    CheckerboardConfig,
+    LSSVMConfig,
+    SSVMConfig,
+    load_config,
+    reference_accuracies,
+    run_checkerboard,
+)
 
 runner = CliRunner()
 
@@ -111,3 +123,46 @@ def test_checkerboard_command_rejects_a_bad_config(tmp_path):
     assert result.exit_code != 0
     assert isinstance(result.exception, ConfigError)
     assert not (tmp_path / "o").exists()
+
+
+def test_banded_board_is_scored_on_the_training_and_a_fresh_board(tmp_path):
+    config = CheckerboardConfig(
+        board=BoardConfig(size=32, square=8),
+        lssvm=LSSVMConfig(max_outer=2, max_inner=30),
+        ssvm=SSVMConfig(max_iter=3),
+    )
+    lines = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)  # reported in the rows, not raised
+        results = run_checkerboard("banded", ("lssvm", "ssvm"), 1, None, config, lines.append)
+    lssvm, ssvm = results["runs"]
+    assert 0.0 <= lssvm["train_accuracy"] <= 1.0 and 0.0 <= lssvm["test_accuracy"] <= 1.0
+    assert ssvm["converged"] is False and "max_iter = 3" in ssvm["note"]
+    assert "note" not in lssvm or lssvm["converged"] is False
+    assert "train board" in lines[0] and "not converged" in lines[1]
+    summary = results["summary"]["ssvm"]["train_accuracy"]
+    assert summary["mean"] == ssvm["train_accuracy"]
+    (reference,) = results["reference"]
+    train, train_truth = checkerboard("banded", size=32, square=8, seed=0)
+    shares = np.array([train_truth[c].mean() for c in train.cliques])
+    expected_minority = np.minimum(shares, 1 - shares).mean()
+    assert reference["train"]["square_minority"] == pytest.approx(expected_minority)
+    assert reference["train"]["square_majority"] == pytest.approx(1 - expected_minority)
+    ones = train_truth.mean()
+    assert reference["train"]["one_colour"] == pytest.approx(max(ones, 1 - ones))
+    assert set(reference["test"]) == set(reference["train"])
+
+
+def test_reference_accuracies_of_the_monotonous_board():
+    mrf, truth = checkerboard(size=32, square=8)
+    assert reference_accuracies(mrf, truth) == {
+        "one_colour": 0.5,
+        "square_majority": 1.0,
+        "square_minority": 0.0,
+    }
+
+
+def test_checkerboard_command_offers_the_banded_board():
+    result = runner.invoke(app, ["mrf", "checkerboard", "--help"])
+    assert result.exit_code == 0
+    assert "banded" in result.output

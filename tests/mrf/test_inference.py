@@ -178,3 +178,25 @@ def test_backend_arguments_are_checked():
         mrf.map(loss_augment=[0, 1, 1])
     with pytest.raises(InputError, match="n = 21 > 20"):
         exhaustive_map(BinaryMRF(np.zeros((21, 2))))
+
+
+def test_modules_import_in_one_direction():
+    """envelope → _cliques → inference → model → learning: no module imports a later one."""
+    import ast
+    from pathlib import Path
+
+    import seqpgm.mrf
+
+    order = ["envelope", "_cliques", "inference", "model", "learning"]
+    folder = Path(seqpgm.mrf.__file__).parent
+    for position, name in enumerate(order):
+        tree = ast.parse((folder / f"{name}.py").read_text(encoding="utf-8"))
+        imported = {
+            node.module
+            for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.module  # also TYPE_CHECKING and local
+        }
+        later = {f"seqpgm.mrf.{module}" for module in order[position + 1 :]}
+        assert not imported & later, f"{name} imports {sorted(imported & later)}"
+    inference = (folder / "inference.py").read_text(encoding="utf-8")
+    assert "mrf._" not in inference.replace("mrf._cliques", "")  # no private MRF attributes

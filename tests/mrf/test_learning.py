@@ -1,4 +1,5 @@
 import functools
+import warnings
 
 import numpy as np
 import pytest
@@ -6,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from seqpgm.errors import InputError, NotFittedError, SeqpgmError, SolverError
-from seqpgm.mrf import BinaryMRF, LowerLinearEnvelope
+from seqpgm.mrf import BinaryMRF, ConvergenceWarning, LowerLinearEnvelope
 from seqpgm.mrf.datasets import checkerboard
 from seqpgm.mrf.learning import (
     EnvelopeSSVM,
@@ -114,7 +115,7 @@ def test_latent_ssvm_learns_the_monotonous_board(latent_fit):
     assert fitted.envelope_.n_active <= 3
     assert fitted.envelope_ == latent_envelope(fitted.theta_[: 2 * k - 1])
     assert fitted.unary_weight_ == fitted.theta_[2 * k - 1] > 0
-    assert fitted.pairwise_weight_ == fitted.theta_[2 * k] == 0.0
+    assert fitted.pairwise_weight_ == fitted.theta_[2 * k] == 1.0  # fixed, not learned
     assert fitted.converged_ is True
     assert fitted.n_outer_ >= 1 and fitted.n_inner_ >= fitted.n_outer_
     _check_history(fitted)
@@ -138,7 +139,7 @@ def test_envelope_ssvm_learns_the_monotonous_board(envelope_fit):
     assert fitted.envelope_ == sampled_envelope(samples)
     np.testing.assert_allclose(fitted.envelope_(np.arange(k + 1) / k), samples, atol=1e-12)
     assert fitted.unary_weight_ == fitted.theta_[k + 1] > 0
-    assert fitted.pairwise_weight_ == fitted.theta_[k + 2] == 0.0
+    assert fitted.pairwise_weight_ == fitted.theta_[k + 2] == 1.0  # fixed, not learned
     assert fitted.n_outer_ == 1 and fitted.converged_ is True
     _check_history(fitted)
     concavity = -samples[:-2] + 2 * samples[1:-1] - samples[2:]
@@ -264,6 +265,7 @@ def test_interpolation_features_of_the_ends():
 
 
 # -- estimator contract ----------------------------------------------------------------------
+@pytest.mark.filterwarnings("ignore::seqpgm.mrf.ConvergenceWarning")  # not what this tests
 def test_same_random_state_gives_the_same_fit():
     # on the uniform board W takes many values, so the initialisation changes the result
     mrf, truth = _board("uniform", size=32, square=8)
@@ -397,6 +399,48 @@ def test_predict_and_score_check_their_input(latent_fit):
 
 
 # -- pairwise edges ---------------------------------------------------------------------------
+@pytest.mark.parametrize("fixture", ["latent_fit", "envelope_fit"])
+def test_unlearned_pairwise_edges_keep_their_weights_in_predict(request, fixture):
+    """learn_pairwise=False: a user's edges keep their own weights (θ^pairwise = 1)."""
+    _, fitted = request.getfixturevalue(fixture)
+    assert fitted.learn_pairwise is False and fitted.pairwise_weight_ == 1.0
+    mrf, _ = _board(size=32, square=8, seed=3)
+    edges = _grid_edges(32)
+    strong = BinaryMRF(mrf.unary, edges, np.full(len(edges), 50.0), mrf.cliques)
+    (labels,) = fitted.predict([strong])
+    expected = _scaled_mrf(strong, fitted.unary_weight_, 1.0).map(fitted.envelope_).labels
+    np.testing.assert_array_equal(labels, expected)
+    # the edges matter here: without them the prediction is another labelling
+    without = _scaled_mrf(mrf, fitted.unary_weight_, 1.0).map(fitted.envelope_).labels
+    assert not np.array_equal(labels, without)
+    np.testing.assert_array_equal(fitted.predict([mrf])[0], without)
+
+
+@pytest.mark.parametrize("cls", [LatentSSVM, EnvelopeSSVM])
+def test_unlearned_pairwise_term_enters_the_cut_as_a_constant(cls):
+    """The margin asked of θ is Δ(y*, ŷ) − (P(ŷ) − P(y*)), ŷ inferred with the edges."""
+    mrf, truth = _board(size=16, square=8, seed=2)
+    edges = _grid_edges(16)
+    rng = np.random.default_rng(0)
+    grid_mrf = BinaryMRF(mrf.unary, edges, rng.uniform(0.0, 0.3, len(edges)), mrf.cliques)
+    estimator = cls(random_state=0) if cls is LatentSSVM else cls(n_samples=4)
+    if cls is LatentSSVM:
+        theta = estimator._initial_theta([grid_mrf], [truth])
+        envelope = latent_envelope(theta[:-1])
+    else:
+        theta = np.concatenate([_random_concave_samples(rng, 4), [1.5]])
+        envelope = sampled_envelope(theta[:-1])
+    unary_weight = theta[-1]
+    features, margins = estimator._most_violated(theta, [grid_mrf], [truth])
+    scaled = _scaled_mrf(grid_mrf, unary_weight, 1.0)
+    y_hat = scaled.map(envelope, loss_augment=truth).labels
+    pairwise = BinaryMRF(np.zeros((grid_mrf.n_nodes, 2)), edges, grid_mrf.edge_weights)
+    expected = np.mean(y_hat != truth) - (pairwise.energy(y_hat) - pairwise.energy(truth))
+    assert pairwise.energy(y_hat) != pairwise.energy(truth)
+    assert margins[0] == pytest.approx(expected, abs=1e-12)
+    np.testing.assert_allclose(features[0], estimator._joint_feature(grid_mrf, y_hat, theta))
+
+
 def test_latent_ssvm_learns_pairwise_weight_on_a_grid():
     mrf, truth = _board(size=32, square=8)
     grid_mrf = _with_grid_edges(mrf, 32)
@@ -482,39 +526,65 @@ def test_qp_solver_failing_once_is_retried():
     assert fitted.score([mrf], [truth]) >= 0.99
 
 
-# -- convergence flags ------------------------------------------------------------------------
-def test_envelope_ssvm_truncated_is_not_converged():
+# -- convergence flags and warnings -----------------------------------------------------------
+def test_convergence_warning_is_a_user_warning():
+    assert issubclass(ConvergenceWarning, UserWarning)
+    assert not issubclass(ConvergenceWarning, SeqpgmError)
+
+
+def test_envelope_ssvm_truncated_is_not_converged_and_warns():
     mrf, truth = _board(size=32, square=8)
-    fitted = EnvelopeSSVM(max_iter=2).fit([mrf], [truth])
+    with pytest.warns(ConvergenceWarning, match=r"EnvelopeSSVM did not converge.*max_iter = 2"):
+        fitted = EnvelopeSSVM(max_iter=2).fit([mrf], [truth])
     assert fitted.converged_ is False
     assert fitted.n_inner_ == len(fitted.history_) == 2
 
 
-def test_latent_ssvm_truncated_outer_loop_is_not_converged():
+def test_latent_ssvm_truncated_outer_loop_is_not_converged_and_warns():
     mrf, truth = _board(size=32, square=8)
-    fitted = LatentSSVM(max_outer=1, random_state=0).fit([mrf], [truth])
+    with pytest.warns(ConvergenceWarning, match=r"LatentSSVM did not converge.*max_outer = 1"):
+        fitted = LatentSSVM(max_outer=1, random_state=0).fit([mrf], [truth])
     assert fitted.n_outer_ == 1 and fitted.converged_ is False
     assert {h["outer"] for h in fitted.history_} == {1}
 
 
-def test_latent_ssvm_truncated_inner_loop_is_not_converged():
+def test_latent_ssvm_truncated_inner_loop_is_not_converged_and_warns():
     mrf, truth = _board(size=32, square=8)
-    fitted = LatentSSVM(max_inner=1, random_state=0).fit([mrf], [truth])
+    with pytest.warns(ConvergenceWarning, match=r"max_inner = 1 iterations") as caught:
+        fitted = LatentSSVM(max_inner=1, random_state=0).fit([mrf], [truth])
     assert fitted.converged_ is False
+    assert len([w for w in caught if w.category is ConvergenceWarning]) == 1
+    assert caught[0].filename == __file__  # attributed to the caller of fit
 
 
-def test_predict_after_set_params_uses_the_fitted_model(latent_fit):
-    _, fitted = latent_fit
+@pytest.mark.parametrize("cls", [LatentSSVM, EnvelopeSSVM])
+def test_converged_fit_does_not_warn(cls):
+    mrf, truth = _board(size=32, square=8)
+    estimator = cls(random_state=0) if cls is LatentSSVM else cls()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        fitted = estimator.fit([mrf], [truth])
+    assert fitted.converged_ is True
+
+
+@pytest.mark.parametrize("fixture", ["latent_fit", "envelope_fit"])
+def test_predict_refuses_parameters_changed_since_fit(request, fixture):
+    """Predicting with changed hyper-parameters is refused, and the fitted model comes back."""
+    _, fitted = request.getfixturevalue(fixture)
     mrf, _ = _board(seed=1)
     before = fitted.predict([mrf])[0]
-    clone = LatentSSVM(**fitted.get_params())
+    clone = type(fitted)(**fitted.get_params())
     clone.__dict__.update({k: v for k, v in fitted.__dict__.items() if k.endswith("_")})
-    clone.set_params(n_lines=5)
-    try:
-        after = clone.predict([mrf])[0]
-    except SeqpgmError:
-        return  # refusing to predict with mismatched parameters is fine too
-    np.testing.assert_array_equal(after, before)
+    np.testing.assert_array_equal(clone.predict([mrf])[0], before)
+    name = "n_lines" if isinstance(fitted, LatentSSVM) else "n_samples"
+    original = getattr(fitted, name)
+    clone.set_params(**{name: 5})
+    with pytest.raises(NotFittedError, match=rf"^{name} changed since fit; call fit again"):
+        clone.predict([mrf])
+    with pytest.raises(NotFittedError, match=f"{name} changed"):
+        clone.score([mrf], [before])
+    clone.set_params(**{name: original})
+    np.testing.assert_array_equal(clone.predict([mrf])[0], before)
 
 
 # -- several training MRFs --------------------------------------------------------------------

@@ -106,6 +106,7 @@ class Kind(StrEnum):
     monotonous = "monotonous"
     unbalanced = "unbalanced"
     uniform = "uniform"
+    banded = "banded"
 
 
 class Method(StrEnum):
@@ -120,7 +121,10 @@ class Method(StrEnum):
 def checkerboard_experiment(
     out: Annotated[Path, typer.Option(help="Directory for results.json and the figures.")],
     kind: Annotated[
-        Kind, typer.Option(help="Board kind (figs. 4.6, 4.8, 4.10).")
+        Kind,
+        typer.Option(
+            help="Board kind (figs. 4.6, 4.8, 4.10; banded: fig. 4.10 as the author generated it)."
+        ),
     ] = Kind.monotonous,
     method: Annotated[Method, typer.Option(help="Learner(s) to train.")] = Method.both,
     seeds: Annotated[
@@ -135,7 +139,7 @@ def checkerboard_experiment(
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier run.")] = False,
 ) -> None:
-    """Learn envelopes on a checkerboard and test on a fresh one (thesis §4.4)."""
+    """Learn envelopes on a checkerboard, score on it and on a fresh one (thesis §4.4)."""
     import dataclasses
 
     from seqpgm.mrf.experiments import CheckerboardConfig, load_config, run_checkerboard

@@ -4,6 +4,10 @@ A board of ``size × size`` pixels is cut into squares of ``square × square`` p
 clique with uniform weights. The noisy unary costs follow eq. 4.35:
 ``U[i] = [0, x_i]`` with ``x_i = η0·[y*_i = 0] − η1·[y*_i = 1] + δ_i``, ``δ_i ~ U(−1, 1)``, so a
 positive x_i favours label 0.
+
+Kinds: 'monotonous' (fig. 4.6), 'unbalanced' (fig. 4.8), 'uniform' (fig. 4.10 as the text
+describes it: the white share of each square uniform in [0, 1]) and 'banded' (fig. 4.10 as the
+author's code generated it: six bands of squares with 90 / 80 / 60 / 40 / 30 / ≈ 20 % ones).
 """
 
 from __future__ import annotations
@@ -16,10 +20,18 @@ from numpy.typing import NDArray
 from seqpgm.errors import InputError
 from seqpgm.mrf.model import BinaryMRF
 
-__all__ = ["CHECKERBOARD_KINDS", "checkerboard", "square_cliques"]
+__all__ = ["CHECKERBOARD_KINDS", "banded_shares", "checkerboard", "square_cliques"]
 
-CHECKERBOARD_KINDS = ("monotonous", "unbalanced", "uniform")
-CheckerboardKind = Literal["monotonous", "unbalanced", "uniform"]
+CHECKERBOARD_KINDS = ("monotonous", "unbalanced", "uniform", "banded")
+CheckerboardKind = Literal["monotonous", "unbalanced", "uniform", "banded"]
+
+# The author's "uniform" board (Instance('gaussian_portions', portion_miu=(.1, .2, .4, .6, .7,
+# .8), is_gaussian=False)): six row-major bands of 10/10/10/10/10/14 of the 64 squares. The
+# generator writes the portion as the share of 0s, so the bands hold 90/80/60/40/30 % ones and,
+# in the last band, 1 − N(0.8, 0.05) per square (see docs/deviations.md for what we assumed).
+BANDED_SQUARES = (10, 10, 10, 10, 10, 14)
+BANDED_ONES = (0.9, 0.8, 0.6, 0.4, 0.3)
+BANDED_LAST_ZEROS = (0.8, 0.05)  # mean and standard deviation of the last band's share of 0s
 
 
 def square_cliques(size: int, square: int) -> NDArray[np.int64]:
@@ -59,6 +71,22 @@ def _squares_with_white_share(
     return squares.transpose(0, 2, 1, 3).reshape(blocks * square, blocks * square)
 
 
+def banded_shares(n_squares: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    """Share of ones of each square (row-major) of the 'banded' board, shape (n_squares,).
+
+    The six bands keep their proportions 10/10/10/10/10/14 of 64 for other numbers of squares
+    (band ends rounded to whole squares); the last band's shares are drawn per square as
+    ``1 − N(0.8, 0.05)`` clipped to [0, 1].
+    """
+    ends = np.rint(np.cumsum(BANDED_SQUARES) / sum(BANDED_SQUARES) * n_squares).astype(np.int64)
+    band = np.searchsorted(ends, np.arange(n_squares), side="right")
+    shares = np.r_[BANDED_ONES, np.nan][band]
+    last = band == len(BANDED_ONES)
+    mean, std = BANDED_LAST_ZEROS
+    shares[last] = 1.0 - np.clip(rng.normal(mean, std, size=int(last.sum())), 0.0, 1.0)
+    return shares
+
+
 def _truth(
     kind: str, blocks: int, square: int, black_majority: float, rng: np.random.Generator
 ) -> NDArray[np.int8]:
@@ -76,6 +104,9 @@ def _truth(
     if kind == "uniform":
         # fig. 4.10: the white share of every square uniform in [0, 1]
         return _squares_with_white_share(rng.uniform(0.0, 1.0, size=n_squares), square, rng)
+    if kind == "banded":
+        # fig. 4.10 as the author generated it (docs/deviations.md)
+        return _squares_with_white_share(banded_shares(n_squares, rng), square, rng)
     raise InputError(f"kind must be one of {', '.join(CHECKERBOARD_KINDS)}; got {kind!r}")
 
 
@@ -92,12 +123,16 @@ def checkerboard(
 
     Parameters
     ----------
-    kind : {'monotonous', 'unbalanced', 'uniform'}
+    kind : {'monotonous', 'unbalanced', 'uniform', 'banded'}
         'monotonous': every square all black (0) or all white (1), alternating (fig. 4.6).
         'unbalanced': a share ``black_majority`` of the squares (at random places) has more
         than 85 % black pixels, the others more than 85 % white (fig. 4.8); the minority share
         of each square is uniform in [0, 0.15) and its pixels sit at random.
-        'uniform': the white share of each square is uniform in [0, 1] (fig. 4.10).
+        'uniform': the white share of each square is uniform in [0, 1] (fig. 4.10 as the text
+        describes it).
+        'banded': fig. 4.10 as the author's code generated it: the squares, in row-major
+        order, form six bands of 10/10/10/10/10/14 (of 64) whose squares hold 90, 80, 60, 40,
+        30 and 1 − N(0.8, 0.05) % ones (:func:`banded_shares`), at random positions.
     size : int
         Board side in pixels; a multiple of ``square``.
     square : int

@@ -1,8 +1,11 @@
 """The checkerboard experiments of thesis §4.4: LSSVM against the Gould-2015 SSVM.
 
 For every seed s a board of the chosen kind is generated for training (noise seed 2s) and a
-fresh one for testing (seed 2s + 1); each method is fitted on the first and scored on the
-second. :func:`run_checkerboard` writes ``results.json`` and the figures and returns the results.
+fresh one for testing (seed 2s + 1); each method is fitted on the first and scored on both: on
+the fresh board (``test_accuracy``) and on the training board (``train_accuracy``, what the
+author's code reported). Each seed also records the accuracy of three labellings that need no
+learning (``reference``): one colour for the whole board, and each square's majority or minority
+colour. :func:`run_checkerboard` writes ``results.json`` and the figures and returns the results.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import dataclasses
 import os
 import statistics
 import tomllib
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,9 +26,16 @@ from seqpgm._util.io import output_dir, write_json
 from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError
 from seqpgm.mrf.datasets import CHECKERBOARD_KINDS, checkerboard
-from seqpgm.mrf.learning import EnvelopeSSVM, LatentSSVM
+from seqpgm.mrf.learning import ConvergenceWarning, EnvelopeSSVM, LatentSSVM
+from seqpgm.mrf.model import BinaryMRF
 
-__all__ = ["METHODS", "CheckerboardConfig", "load_config", "run_checkerboard"]
+__all__ = [
+    "METHODS",
+    "CheckerboardConfig",
+    "load_config",
+    "reference_accuracies",
+    "run_checkerboard",
+]
 
 METHODS = ("lssvm", "ssvm")
 _OUTPUTS = ("results.json", "boards.png", "envelopes.png")
@@ -159,6 +170,38 @@ def _make_learner(method: str, config: CheckerboardConfig, seed: int) -> LatentS
     return EnvelopeSSVM(**dataclasses.asdict(config.ssvm))
 
 
+def reference_accuracies(mrf: BinaryMRF, truth: np.ndarray) -> dict[str, float]:
+    """Pixel accuracy of labellings that need no learning, on one board.
+
+    Returns
+    -------
+    dict
+        ``one_colour``: the better of all-0 and all-1; ``square_majority`` and
+        ``square_minority``: every square (clique) labelled with its own majority or minority
+        colour of the ground truth (ties count as majority). The squares tile the board.
+    """
+    share = mrf.clique_values(truth)  # uniform weights: the share of ones of every square
+    majority = np.maximum(share, 1.0 - share) @ mrf.clique_index.sizes / truth.size
+    ones = float(np.mean(truth))
+    return {
+        "one_colour": max(ones, 1.0 - ones),
+        "square_majority": float(majority),
+        "square_minority": float(1.0 - majority),
+    }
+
+
+def _fit(learner: LatentSSVM | EnvelopeSSVM, train: BinaryMRF, truth: np.ndarray) -> str | None:
+    """Fit; a ConvergenceWarning becomes the returned note (the row records ``converged``)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        learner.fit([train], [truth])
+    notes = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
+    for w in caught:
+        if not issubclass(w.category, ConvergenceWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return notes[0] if notes else None
+
+
 def run_checkerboard(
     kind: str,
     methods: Sequence[str] = METHODS,
@@ -172,7 +215,7 @@ def run_checkerboard(
 
     Parameters
     ----------
-    kind : {'monotonous', 'unbalanced', 'uniform'}
+    kind : {'monotonous', 'unbalanced', 'uniform', 'banded'}
     methods : sequence of {'lssvm', 'ssvm'}
     seeds : int
         Number of train/test board pairs (seed s trains on board 2s, tests on 2s + 1).
@@ -188,8 +231,11 @@ def run_checkerboard(
     Returns
     -------
     dict
-        ``runs`` (one entry per seed and method) and ``summary`` (per method: mean, std, min,
-        max of test accuracy, iterations, fit seconds and active lines).
+        ``runs`` (one entry per seed and method: test and train accuracy, iterations,
+        ``converged`` and, when a learner stopped at an iteration cap, its warning in
+        ``note``), ``reference`` (per seed, :func:`reference_accuracies` of the training and of
+        the test board) and ``summary`` (per method: mean, std, min, max of test and train
+        accuracy, iterations, fit seconds and active lines).
     """
     if kind not in CHECKERBOARD_KINDS:
         raise ConfigError(f"kind must be one of {', '.join(CHECKERBOARD_KINDS)}; got {kind!r}")
@@ -204,12 +250,21 @@ def run_checkerboard(
         directory = output_dir(out, owns=_OUTPUTS, overwrite=overwrite)
     board = config.board
     runs: list[dict[str, Any]] = []
+    reference: list[dict[str, Any]] = []
     figures: dict[str, Any] = {}
     for seed in range(seeds):
         train, train_truth = _board(kind, board, 2 * seed)
         test, test_truth = _board(kind, board, 2 * seed + 1)
+        reference.append(
+            {
+                "seed": seed,
+                "train": reference_accuracies(train, train_truth),
+                "test": reference_accuracies(test, test_truth),
+            }
+        )
         for method in methods:
-            learner = _make_learner(method, config, seed).fit([train], [train_truth])
+            learner = _make_learner(method, config, seed)
+            note = _fit(learner, train, train_truth)
             prediction = learner.predict([test])[0]
             row = {
                 "kind": kind,
@@ -225,11 +280,15 @@ def run_checkerboard(
                 "unary_weight": learner.unary_weight_,
                 "theta": learner.theta_.tolist(),
             }
+            if note is not None:
+                row["note"] = note
             runs.append(row)
             echo(
-                f"{kind} seed {seed} {method}: test accuracy {row['test_accuracy']:.2%}, "
+                f"{kind} seed {seed} {method}: test accuracy {row['test_accuracy']:.2%} "
+                f"(train board {row['train_accuracy']:.2%}), "
                 f"{row['n_outer']} outer / {row['n_inner']} inner iterations, "
                 f"{row['active_lines']} active lines, {row['fit_seconds']:.2f} s"
+                + ("" if note is None else " — not converged (see note in results.json)")
             )
             if seed == 0:
                 figures[method] = (learner.envelope_, prediction)
@@ -238,15 +297,23 @@ def run_checkerboard(
     summary = {
         method: {
             key: _mean_std([r[key] for r in runs if r["method"] == method])
-            for key in ("test_accuracy", "n_outer", "n_inner", "fit_seconds", "active_lines")
+            for key in (
+                "test_accuracy",
+                "train_accuracy",
+                "n_outer",
+                "n_inner",
+                "fit_seconds",
+                "active_lines",
+            )
         }
         for method in methods
     }
     for method, stats in summary.items():
-        acc = stats["test_accuracy"]
+        acc, train_acc = stats["test_accuracy"], stats["train_accuracy"]
         echo(
             f"{kind} {method} over {seeds} seed(s): test accuracy {acc['mean']:.2%} ± "
-            f"{acc['std']:.2%}, inner iterations {stats['n_inner']['mean']:.1f}, active lines "
+            f"{acc['std']:.2%} (train board {train_acc['mean']:.2%} ± {train_acc['std']:.2%}), "
+            f"inner iterations {stats['n_inner']['mean']:.1f}, active lines "
             f"{stats['active_lines']['mean']:.1f}, fit {stats['fit_seconds']['mean']:.2f} s"
         )
     results = {
@@ -254,6 +321,7 @@ def run_checkerboard(
         "seeds": seeds,
         "config": config.to_dict(),
         "runs": runs,
+        "reference": reference,
         "summary": summary,
     }
     if directory is not None:

@@ -11,9 +11,10 @@ For every clique, with its non-redundant lines sorted by decreasing slope (so th
 * s → z_k with capacity α_k, z_k → t with capacity β_k;
 * z_k → y_i with capacity α_k·w_i^c.
 
-The graph is built from flat arrays precomputed by :class:`~seqpgm.mrf.model.BinaryMRF`; no
-Python loop runs over nodes or edges. Max-flow backends share one small interface,
-:func:`available_backends` lists those installed.
+The graph is built from the flat clique arrays of :class:`~seqpgm.mrf._cliques.CliqueIndex`
+(``BinaryMRF.clique_index``); no Python loop runs over nodes or edges. This module reads only
+public attributes of the MRF and does not import :mod:`seqpgm.mrf.model`, which imports it.
+Max-flow backends share one small interface, :func:`available_backends` lists those installed.
 """
 
 from __future__ import annotations
@@ -27,12 +28,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from seqpgm.errors import BackendError, DependencyError, InputError
-from seqpgm.mrf.envelope import LowerLinearEnvelope, stack_lines
+from seqpgm.mrf._cliques import (
+    CliqueEnvelopes,
+    EnvelopeArg,
+    MRFLike,
+    clique_envelopes,
+    energy,
+)
+from seqpgm.mrf.envelope import LowerLinearEnvelope
 
 if TYPE_CHECKING:
     from scipy.sparse import csr_matrix
-
-    from seqpgm.mrf.model import BinaryMRF, EnvelopeArg
 
 __all__ = [
     "MapResult",
@@ -73,6 +79,9 @@ class MapResult:
         Upper bound on ``energy − min E``: 0.0 for float backends (exact up to floating point
         rounding); for the integer-scaled ``scipy`` backend the a-posteriori gap
         ``cut(labels) − maxflow / scale`` (at most ``n_cut_edges / scale``).
+    grid_shape : (int, int) or None
+        (height, width) of the MRF when its nodes are the pixels of an image
+        (:meth:`BinaryMRF.grid`); :attr:`image` then gives the labels as an image.
     """
 
     labels: NDArray[np.int8]
@@ -83,11 +92,39 @@ class MapResult:
     solve_seconds: float
     loss: float | None = None
     energy_error_bound: float = 0.0
+    grid_shape: tuple[int, int] | None = None
 
     @property
     def seconds(self) -> float:
         """Build plus solve time."""
         return self.build_seconds + self.solve_seconds
+
+    @property
+    def image(self) -> NDArray[np.int8]:
+        """The labels as an image, shape (height, width) (row-major pixels).
+
+        Raises
+        ------
+        InputError
+            When the MRF has no ``grid_shape``.
+        """
+        if self.grid_shape is None:
+            raise InputError(
+                "this MapResult has no grid_shape: build the MRF with BinaryMRF.grid or pass "
+                "grid_shape=(height, width) to BinaryMRF to get labels as an image"
+            )
+        return self.labels.reshape(self.grid_shape)
+
+    def __repr__(self) -> str:
+        loss = "" if self.loss is None else f", loss={self.loss:.6g}"
+        shape = "" if self.grid_shape is None else f", grid_shape={self.grid_shape}"
+        bound = self.energy_error_bound
+        bound_text = f", energy_error_bound={bound:.3g}" if bound else ""
+        return (
+            f"MapResult(n_nodes={self.labels.size}, n_ones={int(self.labels.sum())}, "
+            f"energy={self.energy:.6g}{loss}, backend={self.backend!r}, "
+            f"seconds={self.seconds:.3g}{bound_text}{shape})"
+        )
 
 
 @dataclass(frozen=True)
@@ -124,61 +161,35 @@ class _CliqueLines:
     edge_capacity: NDArray[np.float64]  # (n_incidences,) α_k·w_i
 
 
-def _clique_lines(mrf: BinaryMRF, envelopes: list[LowerLinearEnvelope]) -> _CliqueLines:
-    cache: dict[int, LowerLinearEnvelope] = {}
-    reduced = []
-    for env in envelopes:
-        red = cache.get(id(env))
-        if red is None:
-            red = cache[id(env)] = env.reduced()
-        reduced.append(red)
-    n_cliques = len(reduced)
-    first = reduced[0]
-    if all(r is first for r in reduced):
-        # One envelope: auxiliary node k·C + c, edges ordered line by line (k-major), the order
-        # in which Boykov-Kolmogorov ran fastest on the checkerboards. The index arrays depend
-        # only on the structure and K, so the MRF caches them.
-        k1 = first.n_lines - 1
-        key = ("shared", k1)
-        cached = mrf._graph_cache.get(key)
-        if cached is None:
-            aux = (np.arange(k1)[:, None] * n_cliques + mrf._member_clique[None, :]).ravel()
-            cached = mrf._graph_cache[key] = (mrf.n_nodes + aux, np.tile(mrf._members, k1))
-        alpha = first.a[:-1] - first.a[1:]
-        return _CliqueLines(
-            a_first=np.full(n_cliques, first.a[0]),
-            b_first=np.full(n_cliques, first.b[0]),
-            a_last=np.full(n_cliques, first.a[-1]),
-            b_last=np.full(n_cliques, first.b[-1]),
-            alpha=np.repeat(first.a[:-1] - first.a[1:], n_cliques),
-            beta=np.repeat(first.b[1:] - first.b[:-1], n_cliques),
-            edge_aux=cached[0],
-            edge_node=cached[1],
-            edge_capacity=np.multiply.outer(alpha, mrf._member_weights).ravel(),
-        )
-    # One envelope per clique: clique c owns auxiliary nodes first_aux[c] … + K_c − 2.
-    count = np.array([r.n_lines - 1 for r in reduced], dtype=np.int64)
-    first_aux = np.cumsum(count) - count
-    reps = count[mrf._member_clique]
-    edge_member = np.repeat(np.arange(mrf._members.size), reps)
-    rank = np.arange(edge_member.size) - np.repeat(np.cumsum(reps) - reps, reps)
-    edge_aux = np.repeat(first_aux[mrf._member_clique], reps) + rank
-    alpha = np.concatenate([r.a[:-1] - r.a[1:] for r in reduced])
+def _clique_lines(mrf: MRFLike, lines: CliqueEnvelopes) -> _CliqueLines:
+    """The non-redundant lines of every clique, laid out line by line (see GraphLayout)."""
+    index = mrf.clique_index
+    reduced = lines.reduced()
+    last = np.broadcast_to(reduced.n_lines, (index.n_cliques,)) - 1  # K_c − 1 auxiliaries
+    layout = index.layout(last)
+    # α_k = a_k − a_{k+1} of every row (padding slopes are 0, so entries past a row's own
+    # lines are finite, and never used)
+    alpha_rows = reduced.slopes[:, :-1] - reduced.slopes[:, 1:]
+    rows, k = reduced.rows(layout.aux_clique), layout.aux_line
+    # z–y capacities α_k·w_i on the (line, membership) grid: (k_max, 1) × (M,) when shared
+    member_alpha = alpha_rows[reduced.rows(index.clique), np.arange(layout.n_lines)[:, None]]
+    clique_rows = reduced.rows(np.arange(index.n_cliques))
+    first = np.zeros_like(last)
     return _CliqueLines(
-        a_first=np.array([r.a[0] for r in reduced]),
-        b_first=np.array([r.b[0] for r in reduced]),
-        a_last=np.array([r.a[-1] for r in reduced]),
-        b_last=np.array([r.b[-1] for r in reduced]),
-        alpha=alpha,
-        beta=np.concatenate([r.b[1:] - r.b[:-1] for r in reduced]),
-        edge_aux=mrf.n_nodes + edge_aux,
-        edge_node=mrf._members[edge_member],
-        edge_capacity=alpha[edge_aux] * mrf._member_weights[edge_member],
+        a_first=reduced.slopes[clique_rows, first],
+        b_first=reduced.intercepts[clique_rows, first],
+        a_last=reduced.slopes[clique_rows, last],
+        b_last=reduced.intercepts[clique_rows, last],
+        alpha=alpha_rows[rows, k],
+        beta=reduced.intercepts[rows, k + 1] - reduced.intercepts[rows, k],
+        edge_aux=layout.edge_aux,
+        edge_node=layout.edge_node,
+        edge_capacity=layout.select(member_alpha * index.weights),
     )
 
 
 def build_st_graph(
-    mrf: BinaryMRF,
+    mrf: MRFLike,
     envelopes: list[LowerLinearEnvelope],
     unary: NDArray[np.float64] | None = None,
     fold: Literal["last", "first"] = "last",
@@ -201,6 +212,15 @@ def build_st_graph(
         graph carries less flow through the auxiliary nodes, and Boykov-Kolmogorov solves the
         checkerboards about 3× faster on it (see ``docs/deviations.md``).
     """
+    return _build_st_graph(mrf, clique_envelopes(envelopes), unary, fold)
+
+
+def _build_st_graph(
+    mrf: MRFLike,
+    lines: CliqueEnvelopes | None,
+    unary: NDArray[np.float64] | None = None,
+    fold: Literal["last", "first"] = "last",
+) -> StGraph:
     n = mrf.n_nodes
     costs = mrf.unary if unary is None else unary
     cost0 = costs[:, 0]
@@ -208,26 +228,24 @@ def build_st_graph(
     constant = 0.0
     tail = head = np.zeros(0, dtype=np.int64)
     capacity = aux_source = aux_sink = np.zeros(0)
-    if mrf.n_cliques:
-        lines = _clique_lines(mrf, envelopes)
-        clique = mrf._member_clique
-        weights = mrf._member_weights
-        members = mrf._members
-        capacity = lines.edge_capacity
-        aux_nodes, member_nodes = lines.edge_aux, lines.edge_node
+    if fold not in ("last", "first"):
+        raise InputError(f"fold must be 'last' or 'first', got {fold!r}")
+    if lines is not None:
+        index = mrf.clique_index
+        flat = _clique_lines(mrf, lines)
+        capacity = flat.edge_capacity
         if fold == "first":
             # a_1·W_c is linear in y: it goes into the cost of label 1.
-            cost1 += np.bincount(members, weights=lines.a_first[clique] * weights, minlength=n)
-            tail, head = aux_nodes, member_nodes
-            aux_source, aux_sink = lines.alpha, lines.beta
-            constant += float(lines.b_first.sum() - lines.alpha.sum())
-        elif fold == "last":
-            cost1 += np.bincount(members, weights=lines.a_last[clique] * weights, minlength=n)
-            tail, head = member_nodes, aux_nodes
-            aux_source, aux_sink = np.zeros(lines.beta.size), lines.beta
-            constant += float(lines.b_last.sum() - lines.beta.sum())
+            slope = flat.a_first[index.clique] * index.weights
+            tail, head = flat.edge_aux, flat.edge_node
+            aux_source, aux_sink = flat.alpha, flat.beta
+            constant += float(flat.b_first.sum() - flat.alpha.sum())
         else:
-            raise InputError(f"fold must be 'last' or 'first', got {fold!r}")
+            slope = flat.a_last[index.clique] * index.weights
+            tail, head = flat.edge_node, flat.edge_aux
+            aux_source, aux_sink = np.zeros(flat.beta.size), flat.beta
+            constant += float(flat.b_last.sum() - flat.beta.sum())
+        cost1 += np.bincount(index.members, weights=slope, minlength=n)
     reverse = np.zeros(capacity.size)
     if mrf.n_edges:
         tail = np.concatenate([tail, mrf.edges[:, 0]])
@@ -382,7 +400,7 @@ _BACKENDS: dict[str, Solver] = {"pymaxflow": _solve_pymaxflow, "scipy": _solve_s
 
 
 def _solve_separable(
-    mrf: BinaryMRF, envelopes: list[LowerLinearEnvelope], unary: NDArray[np.float64]
+    mrf: MRFLike, lines: CliqueEnvelopes | None, unary: NDArray[np.float64]
 ) -> NDArray[np.int8]:
     """Exact MAP when the cliques are disjoint and there are no pairwise edges.
 
@@ -392,26 +410,16 @@ def _solve_separable(
     """
     d = unary[:, 1] - unary[:, 0]
     labels = (d < 0).astype(np.int8)
-    if not envelopes:
+    if lines is None:
         return labels
-    first = envelopes[0]
-    if all(e is first for e in envelopes):
-        slopes, intercepts = first.a[None, :], first.b[None, :]
-        member_slopes = slopes
-    else:
-        slopes, intercepts = stack_lines(envelopes)
-        member_slopes = slopes[mrf._member_clique]
-    members = mrf._members
+    index = mrf.clique_index
+    members, weights, rows = index.members, index.weights, lines.rows(index.clique)
     # per member and line: the node's best contribution if that line is the active one
-    gain = np.minimum(0.0, d[members, None] + mrf._member_weights[:, None] * member_slopes)
-    value = np.add.reduceat(gain, mrf._clique_starts, axis=0) + intercepts
+    gain = np.minimum(0.0, d[members, None] + weights[:, None] * lines.slopes[rows])
+    value = np.add.reduceat(gain, index.starts, axis=0) + lines.intercepts
     line = np.argmin(value, axis=1)
-    chosen = (
-        slopes[0, line[mrf._member_clique]]
-        if slopes.shape[0] == 1
-        else slopes[mrf._member_clique, line[mrf._member_clique]]
-    )
-    labels[members] = (d[members] + mrf._member_weights * chosen < 0).astype(np.int8)
+    chosen = lines.slopes[rows, line[index.clique]]
+    labels[members] = (d[members] + weights * chosen < 0).astype(np.int8)
     return labels
 
 
@@ -427,7 +435,7 @@ def available_backends() -> list[str]:
     return names
 
 
-def _resolve_backend(backend: str, mrf: BinaryMRF) -> str:
+def _resolve_backend(backend: str, mrf: MRFLike) -> str:
     if backend == "auto":
         return "separable" if mrf.is_separable else available_backends()[0]
     if backend == "separable":
@@ -446,7 +454,7 @@ def _resolve_backend(backend: str, mrf: BinaryMRF) -> str:
 
 
 # -- inference --------------------------------------------------------------------------------
-def _loss_augmented_unary(mrf: BinaryMRF, truth: NDArray[np.int8]) -> NDArray[np.float64]:
+def _loss_augmented_unary(mrf: MRFLike, truth: NDArray[np.int8]) -> NDArray[np.float64]:
     """Lower the cost of the wrong label of every node by 1/n (normalised Hamming loss)."""
     unary = mrf.unary.copy()
     unary[np.arange(mrf.n_nodes), 1 - truth] -= 1.0 / mrf.n_nodes
@@ -454,7 +462,7 @@ def _loss_augmented_unary(mrf: BinaryMRF, truth: NDArray[np.int8]) -> NDArray[np
 
 
 def map_inference(
-    mrf: BinaryMRF,
+    mrf: MRFLike,
     envelope: EnvelopeArg | None = None,
     backend: str = "auto",
     loss_augment: ArrayLike | None = None,
@@ -493,51 +501,39 @@ def map_inference(
     if name == "scipy" and set(backend_options) - {"scale"}:
         unknown = ", ".join(sorted(set(backend_options) - {"scale"}))
         raise InputError(f"backend 'scipy' takes only the option 'scale', got {unknown}")
-    envelopes = mrf.envelopes(envelope)
+    lines = clique_envelopes(mrf.envelopes(envelope))
     truth = None if loss_augment is None else mrf.check_labels(loss_augment, "loss_augment")
     started = time.perf_counter()
     unary = None if truth is None else _loss_augmented_unary(mrf, truth)
     if name == "separable":
         built = started
-        labels = _solve_separable(mrf, envelopes, mrf.unary if unary is None else unary)
+        labels = _solve_separable(mrf, lines, mrf.unary if unary is None else unary)
         bound = 0.0
     else:
-        graph = build_st_graph(mrf, envelopes, unary)
+        graph = _build_st_graph(mrf, lines, unary)
         built = time.perf_counter()
         source_side, bound = _BACKENDS[name](graph, **backend_options)
         labels = source_side[: graph.n_variables].astype(np.int8)
     solved = time.perf_counter()
+    if lines is None:
+        aux = np.zeros((0, 0), dtype=np.int8)
+    else:
+        aux = lines.latent(mrf.clique_index.values(labels))
     return MapResult(
         labels=labels,
-        energy=mrf.energy(labels, envelope if envelopes else None),
-        aux=_latent(mrf, labels, envelopes),
+        energy=float(energy(mrf, labels, lines)),
+        aux=aux,
         backend=name,
         build_seconds=built - started,
         solve_seconds=solved - built,
         loss=None if truth is None else float(np.mean(labels != truth)),
         energy_error_bound=bound,
+        grid_shape=mrf.grid_shape,
     )
 
 
-def _latent(
-    mrf: BinaryMRF, labels: NDArray[np.int8], envelopes: list[LowerLinearEnvelope]
-) -> NDArray[np.int8]:
-    """z of every clique by eq. 4.28, padded with 0 to the largest K − 1."""
-    if not envelopes:
-        return np.zeros((0, 0), dtype=np.int8)
-    values = mrf._clique_values(labels)
-    first = envelopes[0]
-    if all(e is first for e in envelopes):
-        return first.latent(values)
-    k_max = max(e.n_lines for e in envelopes)
-    aux = np.zeros((len(envelopes), k_max - 1), dtype=np.int8)
-    for row, (env, value) in enumerate(zip(envelopes, values, strict=True)):
-        aux[row, : env.n_lines - 1] = env.latent([value])[0]
-    return aux
-
-
 def exhaustive_map(
-    mrf: BinaryMRF,
+    mrf: MRFLike,
     envelope: EnvelopeArg | None = None,
     loss_augment: ArrayLike | None = None,
 ) -> tuple[NDArray[np.int8], float]:
@@ -552,21 +548,12 @@ def exhaustive_map(
     n = mrf.n_nodes
     if n > 20:
         raise InputError(f"exhaustive_map enumerates 2^n labellings; n = {n} > 20 is too many")
-    envelopes = mrf.envelopes(envelope)
+    lines = clique_envelopes(mrf.envelopes(envelope))
     codes = np.arange(2**n, dtype=np.int64)
     Y = ((codes[:, None] >> np.arange(n)) & 1).astype(np.int8)
-    unary = mrf.unary
+    energies = energy(mrf, Y, lines)
     if loss_augment is not None:
-        unary = _loss_augmented_unary(mrf, mrf.check_labels(loss_augment, "loss_augment"))
-    energy = unary[np.arange(n), Y].sum(axis=1)
-    if mrf.n_edges:
-        differ = Y[:, mrf.edges[:, 0]] != Y[:, mrf.edges[:, 1]]
-        energy += differ.astype(np.float64) @ mrf.edge_weights
-    if envelopes:
-        membership = np.zeros((n, mrf.n_cliques))
-        np.add.at(membership, (mrf._members, mrf._member_clique), mrf._member_weights)
-        values = Y @ membership
-        slopes, intercepts = stack_lines(envelopes)
-        energy += np.min(slopes[None] * values[:, :, None] + intercepts[None], axis=2).sum(axis=1)
-    best = int(np.argmin(energy))
-    return Y[best], float(energy[best])
+        truth = mrf.check_labels(loss_augment, "loss_augment")
+        energies = energies - np.mean(truth != Y, axis=1)  # E(y) − Δ(y*, y)
+    best = int(np.argmin(energies))
+    return Y[best], float(energies[best])

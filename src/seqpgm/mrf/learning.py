@@ -12,12 +12,18 @@ constraints and how parameters become an envelope:
 
 Energies are minimised, so a cut asks the loss-augmented labelling ŷ to cost at least Δ(y*, ŷ)
 more than the ground truth, up to the slack ξ.
+
+Pairwise edges: with ``learn_pairwise=True`` a learned weight θ^pairwise ≥ 0 multiplies the
+MRFs' edge weights; with ``learn_pairwise=False`` (the default) the edges keep the weights they
+were given (θ^pairwise = 1, not learned), and that fixed part of the energy enters every cut as
+a constant. A learner that stops at an iteration cap warns with :class:`ConvergenceWarning`.
 """
 
 from __future__ import annotations
 
 import inspect
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -26,11 +32,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from seqpgm.errors import InputError, NotFittedError
+from seqpgm.mrf._cliques import unary_pairwise
 from seqpgm.mrf.envelope import LowerLinearEnvelope
 from seqpgm.mrf.model import BinaryMRF
 from seqpgm.mrf.qp import LinearConstraints, QPSolver, solve_svm_qp
 
-__all__ = ["EnvelopeSSVM", "LatentSSVM", "latent_envelope"]
+__all__ = ["ConvergenceWarning", "EnvelopeSSVM", "LatentSSVM", "latent_envelope"]
+
+
+class ConvergenceWarning(UserWarning):
+    """A learner stopped at an iteration cap before its stopping criterion held.
+
+    The fitted model is the best one found (``converged_`` is False); raise the cap
+    (``max_iter``, ``max_inner``, ``max_outer``) or ``tol`` to let it finish. As in
+    scikit-learn, silence it with ``warnings.simplefilter("ignore", ConvergenceWarning)``.
+    """
 
 
 # -- shared pieces ----------------------------------------------------------------------------
@@ -87,16 +103,28 @@ class _EnvelopeLearner(_Estimator):
             raise InputError("learn_pairwise=True but no training MRF has pairwise edges")
         return mrf_list, label_list
 
+    def _fixed_energy(self, mrf: BinaryMRF, y: NDArray[np.int8]) -> float:
+        """The part of the energy that θ does not weight: the pairwise term when not learned."""
+        if self.learn_pairwise or not mrf.n_edges:
+            return 0.0
+        return _base_features(mrf, y)[1]
+
     def _most_violated(
         self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Features and losses of every example's loss-augmented MAP labelling under θ."""
-        features, losses = [], []
+        """Features and margins of every example's loss-augmented MAP labelling under θ.
+
+        The margin a cut asks of θ is Δ(y*, ŷ) less the energy difference that θ does not
+        weight (the fixed pairwise term, see :meth:`_fixed_energy`): θ·(ψ(ŷ) − ψ(y*)) +
+        P(ŷ) − P(y*) ≥ Δ − ξ. Without fixed terms it is the normalised Hamming loss.
+        """
+        features, margins = [], []
         for mrf, y in zip(mrfs, labels, strict=True):
             y_hat = self._predict_one(mrf, theta, loss_augment=y)
             features.append(self._joint_feature(mrf, y_hat, theta))
-            losses.append(np.mean(y_hat != y))
-        return np.array(features), np.array(losses)
+            fixed = self._fixed_energy(mrf, y_hat) - self._fixed_energy(mrf, y)
+            margins.append(np.mean(y_hat != y) - fixed)
+        return np.array(features), np.array(margins)
 
     def _truth_features(
         self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
@@ -133,6 +161,16 @@ class _EnvelopeLearner(_Estimator):
             )
         return self.theta_ if self.learn_pairwise else self.theta_[:-1]
 
+    def _warn_not_converged(self, reason: str) -> None:
+        violation = self.history_[-1]["violation"] if self.history_ else float("nan")
+        warnings.warn(
+            f"{type(self).__name__} did not converge: {reason} (last cut violated by "
+            f"{violation:.3g} beyond ξ, tol = {self.tol:g}); the fitted θ is the best found. "
+            "Raise the iteration cap or tol.",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+
     def predict(self, mrfs: Sequence[BinaryMRF]) -> list[NDArray[np.int8]]:
         """MAP labels of each MRF under the learned parameters.
 
@@ -143,6 +181,7 @@ class _EnvelopeLearner(_Estimator):
         Returns
         -------
         list of ndarray of int8, each shape (n_nodes,)
+            ``mrf.to_image(labels)`` reshapes one to (H, W) for an MRF with a grid_shape.
         """
         theta = self._fitted_theta()
         mrf_list, _ = _check_training_set(mrfs, None)
@@ -194,12 +233,8 @@ def _check_training_set(
 
 def _base_features(mrf: BinaryMRF, y: NDArray[np.int8]) -> tuple[float, float]:
     """ψ^unary = Σ_i U[i, y_i] and ψ^pairwise = Σ_(i,j) w_ij·[y_i ≠ y_j]."""
-    unary = float(mrf.unary[np.arange(mrf.n_nodes), y].sum())
-    if mrf.n_edges:
-        pairwise = float(mrf.edge_weights[y[mrf.edges[:, 0]] != y[mrf.edges[:, 1]]].sum())
-    else:
-        pairwise = 0.0
-    return unary, pairwise
+    unary, pairwise = unary_pairwise(mrf, y)
+    return float(unary), float(pairwise)
 
 
 @dataclass
@@ -209,7 +244,7 @@ class _Problem:
     n_features: int
     constraints: LinearConstraints
     truth_features: NDArray[np.float64]  # (N, d), fixed during the inner loop
-    # θ → for every example the loss-augmented labelling's features (N, d) and losses (N,)
+    # θ → for every example the loss-augmented labelling's features (N, d) and margins (N,)
     most_violated: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]]
     project: Callable[[NDArray[np.float64]], NDArray[np.float64]]
     describe: Callable[[NDArray[np.float64]], int]  # θ → active lines, for the history
@@ -235,7 +270,7 @@ def _cutting_plane(
     for iteration in range(1, max_iter + 1):
         theta, xi = solve_svm_qp(cut_features, cut_losses, problem.constraints, C, solver)
         theta = problem.project(theta)
-        features, losses = problem.most_violated(theta)
+        features, losses = problem.most_violated(theta)  # losses: the margins asked
         gradient = (features - problem.truth_features).mean(axis=0)
         loss = float(losses.mean())
         violation = loss - float(gradient @ theta)  # the slack this cut would need
@@ -304,8 +339,9 @@ class LatentSSVM(_EnvelopeLearner):
     eps : float
         Margin ε of the concavity constraints Aθ ≥ ε (eq. 4.30).
     learn_pairwise : bool
-        Learn θ^pairwise ≥ 0 for the MRFs' pairwise edges; when False the pairwise term is left
-        out (θ^pairwise = 0).
+        True: learn θ^pairwise ≥ 0, a weight multiplying the MRFs' edge weights (the training
+        MRFs must have edges). False: the edges keep the weights they were given
+        (θ^pairwise = 1, fixed, not learned); MRFs without edges are unaffected.
     random_state : int, numpy Generator or None
         Seeds the initialisation of Algorithm 5.
     verbose : bool
@@ -314,7 +350,7 @@ class LatentSSVM(_EnvelopeLearner):
     Attributes
     ----------
     theta_ : ndarray, shape (2K + 1,)
-        [θ^H, θ^unary, θ^pairwise] (eq. 4.31).
+        [θ^H, θ^unary, θ^pairwise] (eq. 4.31); θ^pairwise = 1 when not learned.
     envelope_ : LowerLinearEnvelope
         The learned potential, ``latent_envelope(theta_[:2K − 1])``.
     unary_weight_, pairwise_weight_ : float
@@ -324,6 +360,18 @@ class LatentSSVM(_EnvelopeLearner):
         One entry per inner iteration: outer, iteration, objective, violation, xi,
         active_lines, seconds (since fit began).
     converged_ : bool
+        True when CCCP stopped by its own criterion (θ unchanged or the latent objective no
+        longer decreasing by more than ``tol``) after an inner loop that converged (no cut
+        violated by more than ``tol`` beyond ξ). False when it stopped at ``max_outer``, when
+        its last inner loop stopped at ``max_inner``, or when the latent objective rose; fit
+        then warns with :class:`ConvergenceWarning`.
+    fit_seconds_ : float
+        Wall time of ``fit``.
+
+    Warns
+    -----
+    ConvergenceWarning
+        When ``fit`` ends with ``converged_`` False.
     """
 
     def __init__(
@@ -396,7 +444,7 @@ class LatentSSVM(_EnvelopeLearner):
 
     def _split(self, theta: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float]:
         k = self.n_lines
-        pairwise = float(theta[2 * k]) if self.learn_pairwise else 0.0
+        pairwise = float(theta[2 * k]) if self.learn_pairwise else 1.0
         return theta[: 2 * k - 1], float(theta[2 * k - 1]), pairwise
 
     # -- model --------------------------------------------------------------------------------
@@ -404,7 +452,7 @@ class LatentSSVM(_EnvelopeLearner):
         self, mrf: BinaryMRF, y: NDArray[np.int8], theta: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """ψ(y, z) with z completed for y under θ^H (eq. 4.25, 4.28, 4.31)."""
-        values = mrf._clique_values(y)
+        values = mrf.clique_index.values(y)
         z = _complete_latent(self._split(theta)[0], values)
         unary, pairwise = _base_features(mrf, y)
         parts = [
@@ -429,7 +477,7 @@ class LatentSSVM(_EnvelopeLearner):
         """Algorithm 5: lines through sample points below the previous line, one per gap 1/K."""
         rng = np.random.default_rng(self.random_state)
         values = np.unique(
-            np.concatenate([m._clique_values(y) for m, y in zip(mrfs, labels, strict=True)])
+            np.concatenate([m.clique_index.values(y) for m, y in zip(mrfs, labels, strict=True)])
         )
         gap = 1.0 / self.n_lines
         slopes, intercepts = [rng.uniform(0.0, 1e6)], [0.0]
@@ -459,21 +507,49 @@ class LatentSSVM(_EnvelopeLearner):
         ----------
         mrfs : list of BinaryMRF
             At least one with cliques (and with edges when ``learn_pairwise``).
-        labels : list of array_like of {0, 1}, each shape (n_nodes,)
+        labels : list of array_like of {0, 1}, each shape (n_nodes,) (or the MRF's grid_shape)
 
         Returns
         -------
         self
+
+        Warns
+        -----
+        ConvergenceWarning
+            When it stops at ``max_outer``, after an inner loop cut at ``max_inner``, or on a
+            rise of the latent objective (``converged_`` is then False).
         """
         self._validate_params()
         mrf_list, label_list = self._check_fit_input(mrfs, labels)
         started = time.perf_counter()
         history: list[dict[str, float]] = []
+        theta, outer, n_inner, reason = self._cccp(mrf_list, label_list, history, started)
+        self.theta_ = np.concatenate([theta, [] if self.learn_pairwise else [1.0]])
+        theta_h, self.unary_weight_, self.pairwise_weight_ = self._split(theta)
+        self.envelope_ = latent_envelope(theta_h)
+        self.n_outer_ = outer
+        self.n_inner_ = n_inner
+        self.history_ = history
+        self.converged_ = reason is None
+        self.fit_seconds_ = time.perf_counter() - started
+        self.fit_params_ = self.get_params()
+        if reason is not None:
+            self._warn_not_converged(reason)
+        return self
+
+    def _cccp(
+        self,
+        mrf_list: list[BinaryMRF],
+        label_list: list[NDArray[np.int8]],
+        history: list[dict[str, float]],
+        started: float,
+    ) -> tuple[NDArray[np.float64], int, int, str | None]:
+        """Algorithm 3's CCCP loop: θ, outer and inner iterations, why it did not converge."""
         theta = self._initial_theta(mrf_list, label_list)
         n_inner = 0
-        converged = False
         outer = 0
         best_objective = np.inf
+        cut_short = f"its inner loop stopped at max_inner = {self.max_inner} iterations"
         for outer in range(1, self.max_outer + 1):
             # CCCP step 1: impute z* for the ground truth under the current θ (eq. 4.33).
             truth = self._truth_features(theta, mrf_list, label_list)
@@ -503,23 +579,16 @@ class LatentSSVM(_EnvelopeLearner):
                 new_theta, theta, rtol=0.0, atol=self.tol * (1.0 + np.abs(new_theta).max())
             )
             if objective > best_objective:
-                break  # CCCP decreases the objective; a rise means the inner solve stalled
+                # CCCP decreases the objective; a rise means the inner solve stalled
+                stop = "" if inner_converged else f"; {cut_short}"
+                return theta, outer, n_inner, f"the latent objective rose at outer {outer}{stop}"
             stalled = best_objective - objective <= self.tol * max(1.0, abs(objective))
             theta, best_objective = new_theta, objective
             if unchanged or stalled:
                 # an inner loop cut short by max_inner can leave θ "unchanged" without a solution
-                converged = inner_converged
-                break
-        self.theta_ = np.concatenate([theta, [] if self.learn_pairwise else [0.0]])
-        theta_h, self.unary_weight_, self.pairwise_weight_ = self._split(theta)
-        self.envelope_ = latent_envelope(theta_h)
-        self.n_outer_ = outer
-        self.n_inner_ = n_inner
-        self.history_ = history
-        self.converged_ = converged
-        self.fit_seconds_ = time.perf_counter() - started
-        self.fit_params_ = self.get_params()
-        return self
+                reason = None if inner_converged else f"at outer iteration {outer} {cut_short}"
+                return theta, outer, n_inner, reason
+        return theta, outer, n_inner, f"it stopped at max_outer = {self.max_outer} CCCP iterations"
 
     def _latent_objective(
         self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
@@ -569,10 +638,26 @@ class EnvelopeSSVM(_EnvelopeLearner):
     Attributes
     ----------
     theta_ : ndarray, shape (K + 3,)
-        [θ_0 … θ_K, θ^unary, θ^pairwise].
+        [θ_0 … θ_K, θ^unary, θ^pairwise] (θ^pairwise = 1 when not learned).
     envelope_ : LowerLinearEnvelope
         The interpolated envelope as K lines.
-    unary_weight_, pairwise_weight_, n_outer_ (always 1), n_inner_, history_, converged_
+    unary_weight_, pairwise_weight_ : float
+    n_outer_ : int
+        Always 1 (no latent variables, no CCCP).
+    n_inner_ : int
+        Cutting-plane iterations.
+    history_ : list of dict
+        One entry per iteration, as for :class:`LatentSSVM`.
+    converged_ : bool
+        True when the cutting-plane loop stopped because no cut was violated by more than
+        ``tol`` beyond ξ (or θ stopped changing); False when it stopped at ``max_iter``, and
+        fit then warns with :class:`ConvergenceWarning`.
+    fit_seconds_ : float
+
+    Warns
+    -----
+    ConvergenceWarning
+        When ``fit`` stops at ``max_iter``.
     """
 
     def __init__(
@@ -622,7 +707,7 @@ class EnvelopeSSVM(_EnvelopeLearner):
 
     def _split(self, theta: NDArray[np.float64]) -> tuple[NDArray[np.float64], float, float]:
         k = self.n_samples
-        pairwise = float(theta[k + 2]) if self.learn_pairwise else 0.0
+        pairwise = float(theta[k + 2]) if self.learn_pairwise else 1.0
         return theta[: k + 1], float(theta[k + 1]), pairwise
 
     def _joint_feature(
@@ -630,7 +715,7 @@ class EnvelopeSSVM(_EnvelopeLearner):
     ) -> NDArray[np.float64]:
         """Interpolation features of eq. (Gould 2015) with ψ^unary and ψ^pairwise; no latent."""
         unary, pairwise = _base_features(mrf, y)
-        parts = [_interpolation_features(mrf._clique_values(y), self.n_samples), [unary]]
+        parts = [_interpolation_features(mrf.clique_index.values(y), self.n_samples), [unary]]
         if self.learn_pairwise:
             parts.append([pairwise])
         return np.concatenate(parts)
@@ -644,7 +729,19 @@ class EnvelopeSSVM(_EnvelopeLearner):
         return model.map(envelope, loss_augment=loss_augment).labels
 
     def fit(self, mrfs: Sequence[BinaryMRF], labels: Sequence[ArrayLike]) -> EnvelopeSSVM:
-        """Learn the sampled envelope and the unary (and pairwise) weights; returns self."""
+        """Learn the sampled envelope and the unary (and pairwise) weights; returns self.
+
+        Parameters
+        ----------
+        mrfs : list of BinaryMRF
+            At least one with cliques (and with edges when ``learn_pairwise``).
+        labels : list of array_like of {0, 1}, each shape (n_nodes,) (or the MRF's grid_shape)
+
+        Warns
+        -----
+        ConvergenceWarning
+            When it stops at ``max_iter`` (``converged_`` is then False).
+        """
         _check_number("n_samples", self.n_samples, integer=True)
         _check_number("C", self.C)
         _check_number("max_iter", self.max_iter, integer=True)
@@ -669,7 +766,7 @@ class EnvelopeSSVM(_EnvelopeLearner):
             self.qp_solver,
             self._recorder(history, started, 1),
         )
-        self.theta_ = np.concatenate([theta, [] if self.learn_pairwise else [0.0]])
+        self.theta_ = np.concatenate([theta, [] if self.learn_pairwise else [1.0]])
         samples, self.unary_weight_, self.pairwise_weight_ = self._split(theta)
         self.envelope_ = sampled_envelope(samples)
         self.n_outer_ = 1
@@ -678,4 +775,6 @@ class EnvelopeSSVM(_EnvelopeLearner):
         self.converged_ = converged
         self.fit_seconds_ = time.perf_counter() - started
         self.fit_params_ = self.get_params()
+        if not converged:
+            self._warn_not_converged(f"it stopped at max_iter = {self.max_iter} iterations")
         return self

@@ -3,20 +3,16 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from seqpgm.errors import InputError
-from seqpgm.mrf.envelope import LowerLinearEnvelope, as_envelope_list, stack_lines
-
-if TYPE_CHECKING:
-    from seqpgm.mrf.inference import MapResult
+from seqpgm.mrf._cliques import CliqueIndex, EnvelopeArg, clique_envelopes, energy
+from seqpgm.mrf.envelope import LowerLinearEnvelope, as_envelope_list
+from seqpgm.mrf.inference import MapResult, map_inference
 
 __all__ = ["BinaryMRF", "EnvelopeArg"]
-
-EnvelopeArg = LowerLinearEnvelope | Sequence[LowerLinearEnvelope]
 
 
 def _real_array(value: ArrayLike, name: str) -> NDArray[np.float64]:
@@ -49,6 +45,73 @@ def _read_only(array: NDArray) -> NDArray:
     return array
 
 
+# -- image MRFs (BinaryMRF.grid) ----------------------------------------------------------------
+def _grid_unary(unary_image: ArrayLike) -> tuple[NDArray[np.float64], tuple[int, int]]:
+    """(H, W) values x → costs [0, x]; (H, W, 2) costs as given. Returns (H·W, 2) and (H, W)."""
+    image = _real_array(unary_image, "unary_image")
+    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 2)) or image.size == 0:
+        raise InputError(
+            "unary_image must have shape (H, W) (one value x per pixel, costs [0, x]) or "
+            f"(H, W, 2) (the costs of label 0 and label 1), H, W ≥ 1; got shape {image.shape}"
+        )
+    height, width = image.shape[:2]
+    if image.ndim == 2:
+        flat = image.reshape(-1)
+        return np.column_stack([np.zeros(flat.size), flat]), (height, width)
+    return image.reshape(-1, 2), (height, width)
+
+
+def _grid_edges(height: int, width: int, neighbours: int) -> NDArray[np.int64]:
+    """Row-major pixel pairs of the 4- or 8-neighbourhood, each pair once, shape (m, 2).
+
+    Order: horizontal (right), vertical (down), then for 8 neighbours the diagonals down-right
+    and down-left. m = H(W−1) + (H−1)W, plus 2(H−1)(W−1) for 8 neighbours.
+    """
+    index = np.arange(height * width, dtype=np.int64).reshape(height, width)
+    pairs = [(index[:, :-1], index[:, 1:]), (index[:-1, :], index[1:, :])]
+    if neighbours == 8:
+        pairs += [(index[:-1, :-1], index[1:, 1:]), (index[:-1, 1:], index[1:, :-1])]
+    return np.concatenate([np.column_stack([a.ravel(), b.ravel()]) for a, b in pairs])
+
+
+def _block_labels(height: int, width: int, block: object) -> NDArray[np.int64]:
+    """Segment map of (bh × bw) blocks in row-major order; border blocks are cut to the image."""
+    sides = block if isinstance(block, tuple | list) else (block, block)
+    if len(sides) != 2 or not all(
+        isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= 1 for v in sides
+    ):
+        raise InputError(
+            f"block must be a positive integer or a pair (height, width) of them, got {block!r}"
+        )
+    bh, bw = int(sides[0]), int(sides[1])
+    per_row = -(-width // bw)
+    rows = np.arange(height)[:, None] // bh
+    cols = np.arange(width)[None, :] // bw
+    return rows * per_row + cols
+
+
+def _segment_cliques(segments: ArrayLike, shape: tuple[int, int]) -> list[NDArray[np.int64]]:
+    """One clique per segment label ≥ 0 (increasing label order), row-major pixels in each."""
+    labels = np.asarray(segments)
+    if labels.shape != shape:
+        raise InputError(
+            f"segments must have the shape of the image {shape}, got shape {labels.shape}"
+        )
+    if labels.dtype.kind not in "iu":
+        raise InputError(f"segments must hold integer segment labels, got dtype {labels.dtype}")
+    flat = labels.reshape(-1).astype(np.int64)
+    if flat.size and flat.min() < -1:
+        row, col = np.argwhere(labels < -1)[0]
+        raise InputError(
+            f"segments labels must be ≥ 0 (a clique) or −1 (no clique); "
+            f"segments[{row}, {col}] = {labels[row, col]}"
+        )
+    order = np.argsort(flat, kind="stable")
+    order = order[flat[order] >= 0]
+    cuts = np.flatnonzero(np.diff(flat[order])) + 1
+    return np.split(order, cuts) if order.size else []
+
+
 class BinaryMRF:
     """A binary MRF: E(y) = Σ_i U[i, y_i] + Σ_(i,j) w_ij·[y_i ≠ y_j] + Σ_c ψ_c(W_c(y_c)).
 
@@ -67,12 +130,21 @@ class BinaryMRF:
         Weights w_i^c ≥ 0 of the clique members, the shapes of ``cliques``. Each clique's weights
         are divided by their sum so that W_c ∈ [0, 1] (eq. 4.13); uniform when omitted.
     grid_shape : tuple of int, optional
-        (height, width) when the nodes are the pixels of an image in row-major order (for plots).
+        (height, width) when the nodes are the pixels of an image in row-major order; labels
+        may then also be given as (height, width) images. :meth:`grid` sets it.
+
+    Attributes
+    ----------
+    unary, edges, edge_weights, cliques, clique_weights, grid_shape
+        The validated arguments (read-only arrays; clique weights normalised).
+    clique_index : CliqueIndex
+        The cliques as flat arrays (members, weights, clique of each member), which inference
+        and learning use.
 
     Notes
     -----
     Arrays are validated once here and stored read-only; any problem raises
-    :class:`~seqpgm.errors.InputError` naming the argument.
+    :class:`~seqpgm.errors.InputError` naming the argument. :meth:`grid` builds image MRFs.
     """
 
     def __init__(
@@ -98,20 +170,9 @@ class BinaryMRF:
                 )
             grid_shape = (shape[0], shape[1])
         self.grid_shape = grid_shape
-        # Flat views of the cliques, built once, so every hot path is a vectorised array op.
-        sizes = np.fromiter((c.size for c in self.cliques), dtype=np.int64, count=len(self.cliques))
-        self._clique_sizes = _read_only(sizes)
-        if self.cliques:
-            self._members = _read_only(np.concatenate(self.cliques))
-            self._member_weights = _read_only(np.concatenate(self.clique_weights))
-        else:
-            self._members = _read_only(np.zeros(0, dtype=np.int64))
-            self._member_weights = _read_only(np.zeros(0))
-        self._member_clique = _read_only(np.repeat(np.arange(len(self.cliques)), sizes))
-        self._clique_starts = _read_only(np.cumsum(sizes) - sizes)
-        self._cliques_disjoint = bool(np.unique(self._members).size == self._members.size)
-        # st-graph index arrays that depend only on the structure (see inference._clique_lines)
-        self._graph_cache: dict[tuple[str, int], tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
+        # Flat views of the cliques, built once, so every hot path is a vectorised array op;
+        # they also cache the st-graph layout, which depends only on the structure.
+        self.clique_index = CliqueIndex(self.cliques, self.clique_weights, n)
 
     @property
     def is_separable(self) -> bool:
@@ -120,13 +181,13 @@ class BinaryMRF:
         The energy then splits into independent cliques, and :func:`seqpgm.mrf.map_inference`
         solves each exactly in closed form (backend ``'separable'``).
         """
-        return self._cliques_disjoint and not np.any(self.edge_weights > 0)
+        return self.clique_index.disjoint and not np.any(self.edge_weights > 0)
 
     def _reweighted(self, unary_weight: float, pairwise_weight: float) -> BinaryMRF:
         """The same structure with unary costs and edge weights scaled (no re-validation).
 
-        Learners call this at every iteration; the flat clique arrays and the st-graph cache are
-        shared, as they depend on the structure only.
+        Learners call this at every iteration; the clique index (and its st-graph layout cache)
+        is shared, as it depends on the structure only.
         """
         if not (np.isfinite(unary_weight) and np.isfinite(pairwise_weight)) or pairwise_weight < 0:
             raise InputError(
@@ -138,6 +199,75 @@ class BinaryMRF:
         clone.unary = _read_only(self.unary * unary_weight)
         clone.edge_weights = _read_only(self.edge_weights * pairwise_weight)
         return clone
+
+    @classmethod
+    def grid(
+        cls,
+        unary_image: ArrayLike,
+        *,
+        neighbours: int = 4,
+        pairwise: float = 1.0,
+        block: int | tuple[int, int] | None = None,
+        segments: ArrayLike | None = None,
+    ) -> BinaryMRF:
+        """An image MRF: one node per pixel, edges between neighbours, cliques of pixels.
+
+        Nodes are the pixels in row-major order (node ``r·W + c`` is pixel (r, c)); labels may
+        be given as (H, W) images, and :meth:`to_image` or :attr:`MapResult.image` turn them
+        back. Everything is built with array operations.
+
+        Parameters
+        ----------
+        unary_image : array_like, shape (H, W) or (H, W, 2)
+            (H, W, 2): the cost of label 0 and of label 1 of every pixel. (H, W): one value x
+            per pixel, used as the costs [0, x] (x > 0 favours label 0, as in eq. 4.35).
+        neighbours : {4, 8, 0}
+            4: edges to the right and lower neighbour; 8: also to both lower diagonals;
+            0: no pairwise edges. H(W−1) + (H−1)W edges, plus 2(H−1)(W−1) for 8.
+        pairwise : float
+            Weight w ≥ 0 of every edge, paid when its two labels differ (eq. 4.12).
+        block : int or (int, int), optional
+            One clique per block of ``block × block`` pixels (or (height, width) blocks), in
+            row-major block order; blocks at the right and lower borders are cut to the image.
+        segments : array_like of int, shape (H, W), optional
+            A segment-label map: the pixels of each label ≥ 0 form one clique (cliques in
+            increasing label order); pixels labelled −1 belong to no clique. Not with ``block``.
+
+        Returns
+        -------
+        BinaryMRF
+            H·W nodes, ``grid_shape = (H, W)``, uniformly weighted cliques (none when neither
+            ``block`` nor ``segments`` is given).
+
+        Raises
+        ------
+        InputError
+            For an image of another shape, non-finite costs, ``neighbours`` not 0, 4 or 8, a
+            negative or non-finite ``pairwise``, a bad ``block``, a ``segments`` map of the
+            wrong shape, dtype or labels, or both ``block`` and ``segments``.
+        """
+        unary, (height, width) = _grid_unary(unary_image)
+        if isinstance(neighbours, bool) or neighbours not in (0, 4, 8):
+            raise InputError(f"neighbours must be 4, 8 or 0 (no edges), got {neighbours!r}")
+        if (
+            isinstance(pairwise, bool)
+            or not isinstance(pairwise, int | float | np.integer | np.floating)
+            or not np.isfinite(pairwise)
+            or pairwise < 0
+        ):
+            raise InputError(
+                f"pairwise must be a finite number ≥ 0 (the weight of every edge), got {pairwise!r}"
+            )
+        if block is not None and segments is not None:
+            raise InputError("give block or segments for the cliques, not both")
+        edges = weights = None
+        if neighbours:
+            edges = _grid_edges(height, width, neighbours)
+            weights = np.full(edges.shape[0], float(pairwise))
+        if block is not None:
+            segments = _block_labels(height, width, block)
+        cliques = None if segments is None else _segment_cliques(segments, (height, width))
+        return cls(unary, edges, weights, cliques or None, grid_shape=(height, width))
 
     # -- validation ---------------------------------------------------------------------------
     @staticmethod
@@ -257,11 +387,23 @@ class BinaryMRF:
 
     # -- evaluation ---------------------------------------------------------------------------
     def check_labels(self, labels: ArrayLike, name: str = "labels") -> NDArray[np.int8]:
-        """Validate a labelling: shape (n,), values in {0, 1}; returned as int8."""
+        """Validate a labelling: values in {0, 1}; returned as int8, shape (n,).
+
+        Parameters
+        ----------
+        labels : array_like of {0, 1}, shape (n,) or ``grid_shape``
+            One label per node; an image (height, width) of row-major pixels too when the MRF
+            has a ``grid_shape``.
+        name : str
+            What the labels are called in error messages.
+        """
         array = np.asarray(labels)
+        if self.grid_shape is not None and array.shape == self.grid_shape:
+            array = array.reshape(-1)
         if array.shape != (self.n_nodes,):
+            image = "" if self.grid_shape is None else f" or {self.grid_shape}, an image"
             raise InputError(
-                f"{name} must have shape ({self.n_nodes},), one label per node, "
+                f"{name} must have shape ({self.n_nodes},), one label per node{image}, "
                 f"got shape {array.shape}"
             )
         if array.dtype.kind not in "biuf":
@@ -276,15 +418,27 @@ class BinaryMRF:
 
     def clique_values(self, labels: ArrayLike) -> NDArray[np.float64]:
         """W_c(y_c) = Σ_{i∈c} w_i^c y_i for every clique, shape (n_cliques,)."""
-        y = self.check_labels(labels)
-        return self._clique_values(y)
+        return self.clique_index.values(self.check_labels(labels))
 
-    def _clique_values(self, y: NDArray[np.int8]) -> NDArray[np.float64]:
-        return np.bincount(
-            self._member_clique,
-            weights=self._member_weights * y[self._members],
-            minlength=self.n_cliques,
-        )
+    def to_image(self, values: ArrayLike) -> NDArray:
+        """Per-node values (labels, predictions, costs), shape (n,), as an image ``grid_shape``.
+
+        Raises
+        ------
+        InputError
+            When the MRF has no ``grid_shape`` or ``values`` is not one value per node.
+        """
+        if self.grid_shape is None:
+            raise InputError(
+                "this MRF has no grid_shape; build it with BinaryMRF.grid or pass "
+                "grid_shape=(height, width)"
+            )
+        array = np.asarray(values)
+        if array.shape != (self.n_nodes,):
+            raise InputError(
+                f"values must have shape ({self.n_nodes},), one per node, got shape {array.shape}"
+            )
+        return array.reshape(self.grid_shape)
 
     def envelopes(self, envelope: EnvelopeArg | None) -> list[LowerLinearEnvelope]:
         """Validate an envelope argument: one envelope per clique (a shared one is repeated)."""
@@ -302,7 +456,7 @@ class BinaryMRF:
 
         Parameters
         ----------
-        labels : array_like of {0, 1}, shape (n,)
+        labels : array_like of {0, 1}, shape (n,) (or ``grid_shape``)
         envelope : LowerLinearEnvelope or sequence of them (one per clique)
             Required when the MRF has cliques.
 
@@ -311,23 +465,7 @@ class BinaryMRF:
         float
         """
         y = self.check_labels(labels)
-        envelopes = self.envelopes(envelope)
-        total = float(self.unary[np.arange(self.n_nodes), y].sum())
-        if self.n_edges:
-            differ = y[self.edges[:, 0]] != y[self.edges[:, 1]]
-            total += float(self.edge_weights[differ].sum())
-        if self.n_cliques:
-            total += float(self._clique_potentials(self._clique_values(y), envelopes).sum())
-        return total
-
-    def _clique_potentials(
-        self, values: NDArray[np.float64], envelopes: list[LowerLinearEnvelope]
-    ) -> NDArray[np.float64]:
-        first = envelopes[0]
-        if all(e is first for e in envelopes):
-            return np.asarray(first(values))
-        slopes, intercepts = stack_lines(envelopes)
-        return np.min(slopes * values[:, None] + intercepts, axis=1)
+        return float(energy(self, y, clique_envelopes(self.envelopes(envelope))))
 
     def map(
         self,
@@ -337,6 +475,4 @@ class BinaryMRF:
         **backend_options: float,
     ) -> MapResult:
         """Exact MAP labelling by st-mincut (eq. 4.21); see :func:`seqpgm.mrf.map_inference`."""
-        from seqpgm.mrf.inference import map_inference
-
         return map_inference(self, envelope, backend, loss_augment, **backend_options)
