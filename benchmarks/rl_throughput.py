@@ -6,10 +6,16 @@
   alternating in one process so that both see the same machine; medians are reported. Where
   the time goes: the rollout and update shares, µs per environment step in the rollout, ms
   per minibatch in the update, and the raw environment's own steps per second.
+* ``checkpoint``: what saving costs in a real ``seqpgm.rl.training.train`` run of
+  ``--checkpoint-updates`` updates (default settings), for PPO and SA, with a checkpoint after
+  every update and with the default cadence (``DEFAULT_CHECKPOINT_EVERY``): seconds per
+  checkpoint (the agent's state, log flush, atomic write with fsync; median) and the share of
+  training time the periodic checkpoints take (the one-off saves at the end left out).
 * ``startup``: wall time of ``seqpgm rl train --steps 1`` (imports, environment creation, one
   step, one update, the run directory) and of importing the package.
 
-Targets: PPO ≥ 1500 steps/s here; SA ≥ 0.8 × PPO measured in the same run.
+Targets: PPO ≥ 1500 steps/s here; SA ≥ 0.8 × PPO measured in the same run; checkpoints < 5 %
+of training time at the default cadence, for every algorithm.
 
 Usage: ``python benchmarks/rl_throughput.py [--updates 3] [--env HalfCheetah-v5]``
 """
@@ -17,11 +23,13 @@ Usage: ``python benchmarks/rl_throughput.py [--updates 3] [--env HalfCheetah-v5]
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -52,9 +60,12 @@ def throughput(env_id: str, updates: int) -> list[dict]:
         agent.learn(agent.config.rollout_length)  # warm-up: first allocations, lazy imports
     for _ in range(updates):
         for algo, agent in agents.items():
-            target = agent.num_timesteps + agent.config.rollout_length
             start = time.perf_counter()
-            agent.learn(target, callback=lambda _, s, algo=algo: stats[algo].append(dict(s)))
+            agent.learn(
+                agent.config.rollout_length,
+                callback=lambda _, s, algo=algo: stats[algo].append(dict(s)),
+                reset_num_timesteps=False,
+            )
             seconds[algo].append(time.perf_counter() - start)
     rows = []
     for algo, agent in agents.items():
@@ -83,6 +94,68 @@ def throughput(env_id: str, updates: int) -> list[dict]:
             }
         )
         agent.close()
+    return rows
+
+
+def checkpoint_cost(env_id: str, updates: int) -> list[dict]:
+    """Time every checkpoint of real training runs, at cadence 1 and the default."""
+    from seqpgm.rl import training
+    from seqpgm.rl.algos import ALGORITHMS
+
+    rows = []
+    original = training._save_checkpoint
+    for algo in ("ppo", "sa"):
+        rollout = ALGORITHMS[algo].config_class().rollout_length
+        for every in (1, training.DEFAULT_CHECKPOINT_EVERY):
+            seconds: list[float] = []
+
+            def timed(*args, seconds=seconds):
+                start = time.perf_counter()
+                result = original(*args)
+                seconds.append(time.perf_counter() - start)
+                return result
+
+            training._save_checkpoint = timed
+            try:
+                with tempfile.TemporaryDirectory() as tmp:
+                    run = Path(tmp) / "run"
+                    training.train(
+                        algo,
+                        env_id,
+                        updates * rollout,
+                        0,
+                        run,
+                        progress=False,
+                        checkpoint_every=every,
+                        echo=lambda _: None,
+                    )
+                    with open(run / "progress.csv", newline="") as handle:
+                        sps = [
+                            float(r["steps_per_second"])
+                            for r in csv.DictReader(handle)
+                            if r["kind"] == "update"
+                        ]
+            finally:
+                training._save_checkpoint = original
+            periodic = seconds[:-2]  # the run's end writes checkpoint.pt and final.pt once
+            train_s = sum(rollout / v for v in sps)
+            rows.append(
+                {
+                    "benchmark": "rl_throughput",
+                    "measurement": "checkpoint",
+                    "algo": algo,
+                    "env": env_id,
+                    "updates": updates,
+                    "checkpoint_every": every,
+                    "checkpoints": len(periodic),
+                    "seconds_per_checkpoint": round(float(np.median(seconds)), 4),
+                    "seconds_per_update": round(train_s / len(sps), 4),
+                    "checkpoint_share_of_training": round(
+                        sum(periodic) / (train_s + sum(periodic)), 4
+                    ),
+                    "target_share": 0.05,
+                }
+            )
     return rows
 
 
@@ -126,7 +199,19 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--updates", type=int, default=5)
     parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--checkpoint-updates", type=int, default=10)
+    parser.add_argument(
+        "--only", choices=["throughput", "checkpoint", "startup"], help="One measurement."
+    )
     args = parser.parse_args(argv)
+    if args.only in (None, "checkpoint"):
+        for row in checkpoint_cost(args.env, args.checkpoint_updates):
+            print(json.dumps(row), flush=True)
+    if args.only == "checkpoint":
+        return
+    if args.only == "startup":
+        print(json.dumps(startup(args.env)), flush=True)
+        return
     raw = raw_env_steps_per_second(args.env)
     rows = throughput(args.env, args.updates)
     ppo, sa = rows

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from seqpgm.errors import InputError, SeqpgmError
-from seqpgm.rl.envs import _dmc_end_flags, get_env_state, make_env, set_env_state
+from seqpgm.rl.envs import env_state_support, get_env_state, make_env, set_env_state
+from seqpgm.rl.envs.dmc import dmc_end_flags
 
 # (obs_dim, obs dtype, action low, action high, act_dim) of the reference tasks
 SPECS = {
@@ -162,9 +163,9 @@ def test_falling_pendulum_is_termination(make):
 
 def test_dmc_end_flags():
     obs = np.zeros(2)
-    assert _dmc_end_flags(dm_env.transition(1.0, obs)) == (False, False)
-    assert _dmc_end_flags(dm_env.termination(1.0, obs)) == (True, False)
-    assert _dmc_end_flags(dm_env.truncation(1.0, obs)) == (False, True)
+    assert dmc_end_flags(dm_env.transition(1.0, obs)) == (False, False)
+    assert dmc_end_flags(dm_env.termination(1.0, obs)) == (True, False)
+    assert dmc_end_flags(dm_env.truncation(1.0, obs)) == (False, True)
 
 
 def _round_trip(make, env_id, num_envs, asynchronous, max_episode_steps, warmup, steps=150):
@@ -330,3 +331,25 @@ def test_envs_not_from_make_env_or_unsupported_are_refused(make):
     pendulum = make("Pendulum-v1", 0)
     with pytest.raises(InputError, match="not supported for 'Pendulum-v1'"):
         get_env_state(pendulum)
+
+
+def test_env_state_support_says_which_envs_resume_exactly(make):
+    assert env_state_support(make("InvertedPendulum-v5", 0)) is None
+    assert env_state_support(make("dmc:cartpole/balance", 0)) is None
+    note = env_state_support(make("Pendulum-v1", 0))
+    assert note == "'Pendulum-v1': PendulumEnv is neither a gymnasium MuJoCo env nor a dmc: task"
+    with pytest.raises(InputError, match="made by seqpgm"):
+        env_state_support("not envs")
+
+
+def test_async_workers_leave_sigint_to_the_main_process(make):
+    """Ctrl-C reaches the whole process group: a worker must not die of it."""
+    import os
+    import signal
+
+    envs = make("InvertedPendulum-v5", 0, 2)
+    envs.reset(seed=0)
+    for process in envs.processes:
+        os.kill(process.pid, signal.SIGINT)
+    envs.step(np.zeros((2, 1)))  # the workers still answer
+    assert all(process.is_alive() for process in envs.processes)

@@ -1,5 +1,6 @@
 import json
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -105,49 +106,122 @@ def _progress_without_timing(path):
     return out
 
 
-@pytest.mark.parametrize("algo", ["sa", "ppo"])
-def test_sigkill_and_resume_is_bit_identical(tmp_path, algo, small_config):
-    args = [
+RESUMED_STEPS = 4096  # 16 updates of 256 steps
+
+
+def _resumable_args(algo, config):
+    return [
         "--algo",
         algo,
         "--env",
         ENV,
         "--steps",
-        "3072",
+        str(RESUMED_STEPS),
         "--seed",
         "2",
         "--config",
-        str(small_config),
+        str(config),
         "--no-progress",
     ]
-    reference = tmp_path / "reference"
-    assert run_cli("train", *args, "--out", str(reference)).returncode == 0
+
+
+@pytest.fixture(scope="module")
+def reference_runs(tmp_path_factory, small_config):
+    """Uninterrupted runs, made once per algorithm, that interrupted ones must equal."""
+    runs = {}
+
+    def get(algo):
+        if algo not in runs:
+            out = tmp_path_factory.mktemp(f"reference-{algo}") / "run"
+            proc = run_cli("train", *_resumable_args(algo, small_config), "--out", str(out))
+            assert proc.returncode == 0, proc.stderr
+            runs[algo] = out
+        return runs[algo]
+
+    return get
+
+
+def _assert_same_run(reference, resumed):
+    a = torch.load(reference / "final.pt", weights_only=True)
+    b = torch.load(resumed / "final.pt", weights_only=True)
+    assert a["num_timesteps"] == b["num_timesteps"] == RESUMED_STEPS
+    for key in a["model"]:
+        assert torch.equal(a["model"][key], b["model"][key]), key
+    for key in ("mean", "var"):
+        assert torch.equal(a["normalizer"][key], b["normalizer"][key])
+    assert torch.equal(a["optimizer"]["state"][0]["exp_avg"], b["optimizer"]["state"][0]["exp_avg"])
+    assert _progress_without_timing(reference / "progress.csv") == _progress_without_timing(
+        resumed / "progress.csv"
+    )
+    assert (reference / "skills.csv").read_bytes() == (resumed / "skills.csv").read_bytes()
+
+
+def _start_and_wait_for_a_checkpoint(command, run):
+    """Start ``command``; return it once it has written a checkpoint newer than the one (if
+    any) already in ``run``: training is then under way."""
+    path = run / "checkpoint.pt"
+    before = path.stat().st_mtime_ns if path.exists() else None
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if path.exists() and path.stat().st_mtime_ns != before:
+            return proc
+        time.sleep(0.01)
+    proc.kill()
+    raise AssertionError(f"no new checkpoint in {run}: {proc.communicate()[1]}")
+
+
+def _unfinished(run):
+    """The run stopped part way: no final.pt, its checkpoint short of the end."""
+    assert not (run / "final.pt").exists()
+    steps = torch.load(run / "checkpoint.pt", weights_only=True)["num_timesteps"]
+    assert 0 < steps < RESUMED_STEPS
+    updates = [row for row in (run / "progress.csv").read_text().splitlines() if ",update," in row]
+    assert len(updates) < RESUMED_STEPS // 256
+    return steps
+
+
+@pytest.mark.parametrize("algo", ["sa", pytest.param("ppo", marks=pytest.mark.slow)])
+def test_sigkill_and_resume_is_bit_identical(tmp_path, algo, small_config, reference_runs):
+    """Killed (SIGKILL) at random moments with a checkpoint every 2 updates, then resumed:
+    each resume starts from the last checkpoint and the end is the uninterrupted run."""
+    args = [*_resumable_args(algo, small_config), "--checkpoint-every", "2"]
     killed = tmp_path / "killed"
     rng = random.Random(algo)
     for attempt in range(3):  # kill it at random moments, resume each time
         command = [sys.executable, "-m", "seqpgm", "rl", "train", *args, "--out", str(killed)]
         if attempt:
             command.append("--resume")
-        proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        deadline = time.time() + 120
-        while not (killed / "checkpoint.pt").exists() and time.time() < deadline:
-            time.sleep(0.02)
-        time.sleep(rng.uniform(0.0, 0.8))
+        proc = _start_and_wait_for_a_checkpoint(command, killed)
+        time.sleep(rng.uniform(0.0, 0.15))
         proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        proc.communicate()
+        _unfinished(killed)
     final = run_cli("train", *args, "--out", str(killed), "--resume")
     assert final.returncode == 0, final.stderr
-    a = torch.load(reference / "final.pt", weights_only=True)
-    b = torch.load(killed / "final.pt", weights_only=True)
-    assert a["num_timesteps"] == b["num_timesteps"] == 3072
-    for key in a["model"]:
-        assert torch.equal(a["model"][key], b["model"][key]), key
-    for key in ("mean", "var"):
-        assert torch.equal(a["normalizer"][key], b["normalizer"][key])
-    assert _progress_without_timing(reference / "progress.csv") == _progress_without_timing(
-        killed / "progress.csv"
-    )
-    assert (reference / "skills.csv").read_bytes() == (killed / "skills.csv").read_bytes()
+    _assert_same_run(reference_runs(algo), killed)
+
+
+def test_sigint_and_sigterm_save_and_resume_bit_identically(tmp_path, small_config, reference_runs):
+    run = tmp_path / "run"
+    command = [sys.executable, "-m", "seqpgm", "rl", "train", "--out", str(run)]
+    resume = [*command, "--resume", "--no-progress"]
+    args = [*_resumable_args("sa", small_config), "--checkpoint-every", "2"]
+    first = _start_and_wait_for_a_checkpoint([*command, *args], run)
+    for proc, sig in ((first, signal.SIGINT), (None, signal.SIGTERM)):
+        proc = proc or _start_and_wait_for_a_checkpoint(resume, run)
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 128 + sig, stderr
+        steps = _unfinished(run)
+        message = f"interrupted at step {steps} — resume with: seqpgm rl train --out {run} --resume"
+        assert stderr.strip().splitlines()[-1] == f"seqpgm: {message}"
+        assert "Traceback" not in stderr
+    final = run_cli("train", "--out", str(run), "--resume", "--no-progress")  # only --out
+    assert final.returncode == 0, final.stderr
+    assert f"seqpgm: resuming {run} at step {steps} of {RESUMED_STEPS}" in final.stderr
+    assert f"{RESUMED_STEPS} steps" in final.stdout
+    _assert_same_run(reference_runs("sa"), run)
 
 
 def _assert_one_line_error(proc, fragment):
@@ -232,3 +306,154 @@ def test_checkpoint_that_does_not_fit_is_reported_and_kept(tmp_path, small_confi
 
 def test_eval_of_a_missing_run(tmp_path):
     _assert_one_line_error(run_cli("eval", "--run", str(tmp_path / "none")), "not a run directory")
+
+
+def test_a_task_without_exact_state_trains_resumes_and_evaluates(tmp_path, small_config):
+    """Pendulum-v1 (classic control): the run says once that a resume starts fresh episodes,
+    records it in config.json, and trains, saves, resumes and evaluates."""
+    run = tmp_path / "run"
+    args = ["--env", "Pendulum-v1", "--steps", "1024", "--config", str(small_config)]
+    proc = run_cli("train", *args, "--out", str(run), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("exact resume is not possible for 'Pendulum-v1'") == 1
+    config = json.loads((run / "config.json").read_text())
+    assert config["exact_resume"] is False and "fresh episodes" in config["resume_note"]
+    assert torch.load(run / "final.pt", weights_only=True)["envs"] is None
+    summary, notes = _quiet_train(out=run, resume=True, steps=2048)
+    assert notes == [f"resuming {run} at step 1024 of 2048 with fresh episodes"]
+    assert summary["steps"] == 2048 and summary["exact_resume"] is False
+    assert json.loads((run / "config.json").read_text())["steps"] == 2048
+    from seqpgm.rl.training import evaluate
+
+    result = evaluate(run, episodes=2)
+    assert result["lengths"] == [200, 200] and result == evaluate(run, episodes=2)
+
+
+def _quiet_train(**kwargs):
+    from seqpgm.rl.training import train
+
+    notes = []
+    summary = train(progress=False, echo=notes.append, **kwargs)
+    return summary, notes
+
+
+TINY = {"rollout_length": 64, "epochs": 1, "minibatch_size": 64}
+
+
+def test_resume_takes_the_run_settings_from_config_json(tmp_path):
+    run = tmp_path / "run"
+    summary, notes = _quiet_train(
+        algo="ppo", env=ENV, steps=128, seed=3, out=run, hparams=TINY, checkpoint_every=1
+    )
+    assert notes == []  # a MuJoCo task: nothing to say
+    config = json.loads((run / "config.json").read_text())
+    assert config["exact_resume"] is True and config["resume_note"] is None
+    assert (config["checkpoint_every"], config["seed"], config["hparams"]) == (1, 3, TINY)
+    summary, notes = _quiet_train(out=run, resume=True, steps=256)
+    assert notes == [f"resuming {run} at step 128 of 256"]
+    assert summary["steps"] == 256 and summary["algo"] == "ppo" and summary["env"] == ENV
+    final = torch.load(run / "final.pt", weights_only=True)
+    assert final["seed"] == 3 and final["config"]["rollout_length"] == 64
+    # the same settings, given again, agree; a finished run resumed as it is stays finished
+    summary, notes = _quiet_train(
+        algo="ppo", env=ENV, seed=3, out=run, resume=True, hparams={"epochs": 1}
+    )
+    assert summary["steps"] == 256 and notes == [f"resuming {run} at step 256 of 256"]
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        ({"algo": "sa"}, "the run has algo = 'ppo', the command gives 'sa'"),
+        ({"env": "Hopper-v5"}, "env = 'InvertedPendulum-v5', the command gives 'Hopper-v5'"),
+        ({"seed": 4}, "seed = 3, the command gives 4"),
+        ({"num_envs": 2}, "num_envs = 1, the command gives 2"),
+        ({"checkpoint_every": 7}, "checkpoint_every = 1, the command gives 7"),
+        ({"snapshot_every": 10}, "snapshot_every = 100000, the command gives 10"),
+        ({"steps": 64}, "steps = 128, the command gives 64; steps may only grow"),
+        ({"hparams": {"epochs": 2}}, "epochs = 1, the config gives 2"),
+        ({"hparams": {"epoch": 2}}, "did you mean 'epochs'"),
+    ],
+)
+def test_resume_refuses_options_that_contradict_the_run(tmp_path, option, message):
+    from seqpgm.errors import SeqpgmError
+
+    run = tmp_path / "run"
+    _quiet_train(algo="ppo", env=ENV, steps=128, seed=3, out=run, hparams=TINY, checkpoint_every=1)
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    with pytest.raises(SeqpgmError, match=re.escape(message)):
+        _quiet_train(out=run, resume=True, **option)
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before
+
+
+def test_new_runs_need_an_env_and_resumes_a_run(tmp_path):
+    from seqpgm.errors import InputError
+
+    with pytest.raises(InputError, match="--env is required"):
+        _quiet_train(out=tmp_path / "new")
+    with pytest.raises(InputError, match=r"config.json is missing"):
+        _quiet_train(out=tmp_path, resume=True)
+    with pytest.raises(InputError, match="not a run directory"):
+        _quiet_train(out=tmp_path / "absent", resume=True)
+    assert not (tmp_path / "new").exists() and not (tmp_path / "absent").exists()
+
+
+def test_summary_counts_the_episodes_of_its_mean(tmp_path):
+    from seqpgm.rl._cli import _summary_line
+
+    summary, _ = _quiet_train(env="HalfCheetah-v5", steps=1500, out=tmp_path / "hc", hparams=TINY)
+    assert summary["episodes"] == summary["final_return_episodes"] == 1  # 1000-step episodes
+    line = _summary_line(summary)
+    assert "mean return of the 1 episode so far (fewer than 20)" in line
+    summary.update(final_return_episodes=0, final_return_20=float("nan"), episodes=0)
+    assert "no episode finished yet" in _summary_line(summary)
+    summary.update(final_return_episodes=20, final_return_20=1.5, episodes=30)
+    assert "mean return of the last 20 episodes 1.50" in _summary_line(summary)
+
+
+def test_checkpoints_follow_the_cadence(tmp_path):
+    run = tmp_path / "run"
+    saved = []
+    import seqpgm.rl.training as training
+
+    original = training._atomic_torch_save
+
+    def spy(path, data):
+        saved.append((path.name, data["num_updates"]))
+        original(path, data)
+
+    training._atomic_torch_save = spy
+    try:
+        _quiet_train(
+            algo="ppo",
+            env=ENV,
+            steps=64 * 7,
+            out=run,
+            hparams=TINY,
+            checkpoint_every=3,
+            snapshot_every=64 * 5,
+        )
+    finally:
+        training._atomic_torch_save = original
+    assert saved == [
+        ("checkpoint.pt", 3),
+        ("checkpoint.pt", 5),  # a kept snapshot at step 320 forces one
+        ("step_320.pt", 5),
+        ("checkpoint.pt", 6),
+        ("checkpoint.pt", 7),  # the end
+        ("final.pt", 7),
+    ]
+
+
+def test_rl_cli_imports_nothing_heavy_and_offers_the_registry():
+    code = (
+        "import sys, seqpgm.rl._cli as c; "
+        "print(sorted(m for m in ('torch', 'gymnasium', 'numpy') if m in sys.modules)); "
+        "print(sorted(c.Algo.__members__))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    heavy, choices = proc.stdout.splitlines()
+    from seqpgm.rl.algos import ALGORITHMS
+
+    assert heavy == "[]"
+    assert choices == str(sorted(ALGORITHMS))

@@ -4,13 +4,16 @@ Public API
 ----------
 SkillAction, PPO
     Agents in the manner of Stable-Baselines3: ``SkillAction("HalfCheetah-v5", seed=0)``,
-    ``.learn(total_steps)``, ``.predict(obs, state)``, ``.save(path)``, ``.load(path)``.
+    ``.learn(total_timesteps, reset_num_timesteps=True)``, ``.predict(obs, state)`` (from its
+    own seeded generator), ``.save(path)``, ``.load(path)``, ``.freeze(names)`` /
+    ``.unfreeze()``.
 SkillActionConfig, OnPolicyConfig
     Their hyper-parameters (the thesis / DAC settings by default).
 make_env
     Vector environments for gymnasium ids with Box actions and ``dmc:domain/task``.
 train, evaluate
-    One run with its directory (logs, checkpoints, resume), and the evaluation of a run.
+    One run with its directory (logs, checkpoints, resume, Ctrl-C), and the evaluation of a
+    run.
 
 torch and gymnasium are imported when one of these is first used.
 """

@@ -2,40 +2,54 @@
 
 A run directory holds
 
-* ``config.json`` — algorithm, environment, seed, steps, number of envs, hyper-parameters;
+* ``config.json`` — algorithm, environment, seed, steps, number of envs, hyper-parameters,
+  checkpoint cadence, and whether a resume is exact (``exact_resume``, with ``resume_note``
+  saying why not);
 * ``progress.csv`` — one row per finished episode (``kind = episode``) and per update
   (``kind = update``) with the global step, the ``task`` (environment id), returns, lengths,
   losses, steps per second and skill entropy;
 * ``skills.csv`` — (env, episode, t, skill) for every SA step, for the interpretation tools;
 * ``tb/`` — TensorBoard events;
-* ``checkpoint.pt`` — the latest full state, rewritten atomically after every update, from
-  which ``--resume`` continues; ``checkpoints/step_N.pt`` — periodic copies;
+* ``checkpoint.pt`` — the latest full state, rewritten atomically every ``checkpoint_every``
+  updates, on SIGINT / SIGTERM and at the end, from which ``--resume`` continues;
+  ``checkpoints/step_N.pt`` — copies kept every ``snapshot_every`` steps;
 * ``final.pt`` — the finished agent (a checkpoint; its ``"model"`` entry is the state dict).
 
-Resuming truncates the CSV files to the sizes recorded in the checkpoint and restores every
-RNG and environment state, so a run killed at any moment and resumed ends with parameters
-bit-identical to a run that was never interrupted.
+``--resume`` reads the run's settings from ``config.json``, truncates the CSV files to the
+sizes recorded in the checkpoint and restores every RNG. For gymnasium MuJoCo envs and
+dm_control tasks it restores the environments' state too, so a run killed at any moment (even
+by SIGKILL) and resumed from its last checkpoint ends bit-identical to a run that was never
+interrupted. Any other task resumes with fresh episodes from the saved agent, normaliser and
+RNG streams; the run says so when it starts and in ``config.json``.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import os
+import shlex
+import signal
 import sys
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from seqpgm._util.io import write_json
-from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.errors import ConfigError, DataError, InputError, InterruptedRunError
 
-__all__ = ["RunLogger", "evaluate", "load_hparams", "train"]
+if TYPE_CHECKING:
+    from seqpgm._util.interrupt import StopRequest
+    from seqpgm.rl.algos.base import OnPolicyAlgorithm
+
+__all__ = ["DEFAULT_CHECKPOINT_EVERY", "RunLogger", "evaluate", "load_hparams", "train"]
 
 PROGRESS_COLUMNS = [
     "step",
@@ -159,6 +173,23 @@ class RunLogger:
             self.bar.close()
 
 
+DEFAULT_CHECKPOINT_EVERY = 5
+"""Updates between rewrites of ``checkpoint.pt``: saving then costs < 1 % of training time with
+the default settings (``benchmarks/rl_throughput.py`` measures it), and a run killed with
+SIGKILL loses at most this many updates."""
+
+_DEFAULTS: dict[str, Any] = {
+    "algo": "sa",
+    "steps": 1_000_000,
+    "seed": 0,
+    "num_envs": 1,
+    "snapshot_every": 100_000,
+    "checkpoint_every": DEFAULT_CHECKPOINT_EVERY,
+}
+# what config.json records about a run, besides the step count and the hyper-parameters
+_FIXED = ("algo", "env", "seed", "num_envs", "snapshot_every", "checkpoint_every")
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """What ``config.json`` records about a run."""
@@ -170,6 +201,9 @@ class RunSpec:
     num_envs: int
     hparams: dict[str, Any]
     snapshot_every: int
+    checkpoint_every: int
+    exact_resume: bool = True
+    resume_note: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         from seqpgm import __version__
@@ -182,68 +216,107 @@ class RunSpec:
             "num_envs": self.num_envs,
             "hparams": self.hparams,
             "snapshot_every": self.snapshot_every,
+            "checkpoint_every": self.checkpoint_every,
+            "exact_resume": self.exact_resume,
+            "resume_note": self.resume_note,
             "seqpgm_version": __version__,
         }
 
 
-def _check_spec(algo: str, steps: int, seed: int, num_envs: int, snapshot_every: int) -> None:
-    from seqpgm.rl.algos import ALGORITHMS
+def _check_spec(spec: RunSpec) -> None:
+    from seqpgm.rl._registry import ALGORITHM_PATHS
 
-    if algo not in ALGORITHMS:
-        raise InputError(f"algo must be one of {', '.join(ALGORITHMS)}, got {algo!r}")
-    for name, value, low in (
-        ("steps", steps, 1),
-        ("num_envs", num_envs, 1),
-        ("seed", seed, 0),
-        ("snapshot_every", snapshot_every, 1),
+    if spec.algo not in ALGORITHM_PATHS:
+        raise InputError(f"algo must be one of {', '.join(ALGORITHM_PATHS)}, got {spec.algo!r}")
+    if not isinstance(spec.env, str) or not spec.env:
+        raise InputError(f"env must be a gymnasium id or dmc:domain/task, got {spec.env!r}")
+    for name, low in (
+        ("steps", 1),
+        ("num_envs", 1),
+        ("seed", 0),
+        ("snapshot_every", 1),
+        ("checkpoint_every", 1),
     ):
+        value = getattr(spec, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise InputError(f"{name} must be an integer ≥ {low}, got {value!r}")
 
 
-def _prepare_run_dir(out: Path, spec: RunSpec, resume: bool) -> tuple[RunSpec, Path | None]:
-    """Create or reopen the run directory; return the spec to run and the checkpoint to load."""
+def _new_spec(given: dict[str, Any], hparams: dict[str, Any], out: Path) -> RunSpec:
+    """The spec of a new run: the options given, defaults for the rest."""
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a directory")
+    if out.exists() and any(out.iterdir()):
+        raise InputError(
+            f"--out {out} already holds files (another run?); pass --resume to continue it "
+            "or choose an empty directory"
+        )
+    if given["env"] is None:
+        raise InputError("--env is required for a new run (only --resume reads it from the run)")
+    values = {key: _DEFAULTS[key] if given[key] is None else given[key] for key in _DEFAULTS}
+    return RunSpec(env=given["env"], hparams=dict(hparams), **values)
+
+
+def _saved_spec(out: Path) -> RunSpec:
+    """The spec in a run's config.json (older runs lack the newer keys: defaults)."""
     config_path = out / "config.json"
-    if not resume:
-        if out.exists() and any(out.iterdir()):
-            raise InputError(
-                f"--out {out} already holds files (another run?); pass --resume to continue it "
-                "or choose an empty directory"
-            )
-        out.mkdir(parents=True, exist_ok=True)
-        write_json(config_path, spec.to_dict())
-        return spec, None
+    if not out.is_dir():
+        raise InputError(f"--resume: {out} is not a run directory")
     if not config_path.is_file():
         raise InputError(f"--resume: {out} holds no run (config.json is missing)")
     try:
         saved = json.loads(config_path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise DataError(f"{config_path} cannot be read: {exc}") from None
-    for key in ("algo", "env", "seed", "num_envs"):
-        if saved.get(key) != getattr(spec, key):
+        return RunSpec(
+            algo=saved["algo"],
+            env=saved["env"],
+            seed=saved["seed"],
+            steps=saved["steps"],
+            num_envs=saved["num_envs"],
+            hparams=dict(saved.get("hparams") or {}),
+            snapshot_every=saved.get("snapshot_every", _DEFAULTS["snapshot_every"]),
+            checkpoint_every=saved.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY),
+            exact_resume=saved.get("exact_resume", True),
+            resume_note=saved.get("resume_note"),
+        )
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise DataError(f"{config_path} cannot be read as a run's config: {exc!r}") from None
+
+
+def _resumed_spec(saved: RunSpec, given: dict[str, Any], hparams: dict[str, Any]) -> RunSpec:
+    """The saved spec, with a larger step count if one is given; options that contradict the
+    run are refused, naming both values."""
+    from seqpgm.rl.algos import ALGORITHMS
+
+    for key in _FIXED:
+        if given[key] is not None and given[key] != getattr(saved, key):
             raise InputError(
-                f"--resume: the run in {out} has {key} = {saved.get(key)!r}, not "
-                f"{getattr(spec, key)!r}; use the same settings to continue it"
+                f"--resume: the run has {key} = {getattr(saved, key)!r}, the command gives "
+                f"{given[key]!r}; leave the option out (the run's own value is used) or start "
+                "a new run"
             )
-    if saved.get("hparams") != spec.hparams and spec.hparams:
-        raise InputError(f"--resume: the hyper-parameters differ from those of the run in {out}")
-    resumed = RunSpec(
-        spec.algo,
-        spec.env,
-        spec.seed,
-        spec.steps,
-        spec.num_envs,
-        saved.get("hparams", {}),
-        int(saved.get("snapshot_every", spec.snapshot_every)),
-    )
-    # (a new step count is written to config.json once the checkpoint has loaded)
-    checkpoint = out / "checkpoint.pt"
-    return resumed, (checkpoint if checkpoint.exists() else None)
+    steps = saved.steps if given["steps"] is None else given["steps"]
+    if isinstance(steps, int) and not isinstance(steps, bool) and steps < saved.steps:
+        raise InputError(
+            f"--resume: the run has steps = {saved.steps}, the command gives {steps}; steps may "
+            "only grow"
+        )
+    if hparams:
+        config_class = ALGORITHMS[saved.algo].config_class
+        where = f"{saved.algo} config"
+        run_values = config_class.from_dict(saved.hparams, where=where).to_dict()
+        new_values = config_class.from_dict(hparams, where=where).to_dict()
+        for key in hparams:
+            if new_values[key] != run_values[key]:
+                raise InputError(
+                    f"--resume: the run has {key} = {run_values[key]!r}, the config gives "
+                    f"{new_values[key]!r}; hyper-parameters cannot change within a run"
+                )
+    return dataclasses.replace(saved, steps=steps)
 
 
-def _resume(agent: Any, state: dict[str, Any] | None, out: Path, spec: RunSpec) -> None:
+def _restore_run(
+    agent: OnPolicyAlgorithm, state: dict[str, Any] | None, out: Path, spec: RunSpec
+) -> None:
     """Load the checkpoint (if the run wrote one), then record the new step count and cut
     the logs back to the checkpoint; nothing in ``out`` changes when the load fails."""
     if state is not None:
@@ -254,7 +327,7 @@ def _resume(agent: Any, state: dict[str, Any] | None, out: Path, spec: RunSpec) 
             raise DataError(f"cannot resume {out}: {exc}") from None
     config_path = out / "config.json"
     if json.loads(config_path.read_text(encoding="utf-8")).get("steps") != spec.steps:
-        write_json(config_path, spec.to_dict())
+        write_json(config_path, spec.to_dict())  # only ever to a larger run
     _truncate_logs(out, state.get("extra_logs", {}) if state is not None else {})
 
 
@@ -269,78 +342,179 @@ def _truncate_logs(out: Path, sizes: dict[str, int]) -> None:
             raise DataError(f"{path} is missing; it held {size} bytes at the last checkpoint")
 
 
+def _to_stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
 def train(
-    algo: str,
-    env: str,
-    steps: int,
-    seed: int,
-    out: str | os.PathLike[str],
-    num_envs: int = 1,
+    algo: str | None = None,
+    env: str | None = None,
+    steps: int | None = None,
+    seed: int | None = None,
+    out: str | os.PathLike[str] | None = None,
+    num_envs: int | None = None,
     hparams: dict[str, Any] | None = None,
     resume: bool = False,
-    snapshot_every: int = 100_000,
+    snapshot_every: int | None = None,
     progress: bool = True,
+    checkpoint_every: int | None = None,
+    echo: Callable[[str], None] = _to_stderr,
 ) -> dict[str, Any]:
     """Train one agent and write its run directory (see the module docstring).
+
+    Parameters
+    ----------
+    algo, env, steps, seed, num_envs, snapshot_every, checkpoint_every
+        The run's settings. A new run needs ``env``; the others default to ``"sa"``,
+        1 000 000 steps, seed 0, 1 env, a kept snapshot every 100 000 steps and a checkpoint
+        every :data:`DEFAULT_CHECKPOINT_EVERY` updates. With ``resume`` every setting left as
+        None is the run's own (from its ``config.json``); one that contradicts it is an
+        InputError naming both values, and ``steps`` may only grow.
+    out : path
+        The run directory: empty or absent for a new run.
+    hparams : dict, optional
+        Fields of the algorithm's config (see :func:`load_hparams`); with ``resume``, those
+        given must equal the run's.
+    resume : bool
+        Continue the run in ``out`` from its last checkpoint.
+    progress : bool
+        Show a progress bar on stderr.
+    echo : callable
+        Receives the run's notes, once each: where a resume picked up, and for tasks whose
+        state cannot be captured, that resuming starts fresh episodes (stderr by default).
 
     Returns
     -------
     dict
-        ``steps``, ``episodes``, ``final_return_20`` (mean of the last 20 training episodes)
+        ``algo``, ``env``, ``steps``, ``episodes``, ``final_return_20`` (mean return of the
+        last 20 training episodes, or of all of them when fewer finished; NaN when none did),
+        ``final_return_episodes`` (how many episodes that mean is over), ``exact_resume``
         and ``run`` (the directory).
+
+    Raises
+    ------
+    InterruptedRunError
+        On SIGINT (Ctrl-C) or SIGTERM: the run saves a checkpoint at the end of the update in
+        progress and stops; ``seqpgm rl train --out RUN --resume`` continues it.
     """
+    from seqpgm._util.interrupt import stop_requests
     from seqpgm.rl.algos import ALGORITHMS
     from seqpgm.rl.algos.base import read_checkpoint
 
-    _check_spec(algo, steps, seed, num_envs, snapshot_every)
+    if out is None:
+        raise InputError("out (the run directory) is required")
     out = Path(out)
-    spec = RunSpec(algo, env, seed, steps, num_envs, dict(hparams or {}), snapshot_every)
-    # Validate the hyper-parameters before the directory is touched.
-    ALGORITHMS[algo].config_class.from_dict(spec.hparams, where=f"{algo} config")
-    spec, checkpoint = _prepare_run_dir(out, spec, resume)
-    state = read_checkpoint(checkpoint) if checkpoint is not None else None
-    try:
-        agent = ALGORITHMS[algo](env, seed, num_envs, **spec.hparams)
-    except Exception:
-        if not resume and not state:
-            # a run that could not even start leaves no half-made directory behind
-            for name in ("config.json",):
-                (out / name).unlink(missing_ok=True)
-            if out.exists() and not any(out.iterdir()):
-                out.rmdir()
-        raise
+    given = {
+        "algo": algo,
+        "env": env,
+        "steps": steps,
+        "seed": seed,
+        "num_envs": num_envs,
+        "snapshot_every": snapshot_every,
+        "checkpoint_every": checkpoint_every,
+    }
+    hparams = dict(hparams or {})
+    spec = _resumed_spec(_saved_spec(out), given, hparams) if resume else None
+    spec = spec or _new_spec(given, hparams, out)
+    _check_spec(spec)
+    # Everything that can be refused is refused before the directory is touched.
+    ALGORITHMS[spec.algo].config_class.from_dict(spec.hparams, where=f"{spec.algo} config")
+    checkpoint = out / "checkpoint.pt"
+    state = read_checkpoint(checkpoint) if resume and checkpoint.exists() else None
+    agent = ALGORITHMS[spec.algo](spec.env, spec.seed, spec.num_envs, **spec.hparams)
     if resume:
-        _resume(agent, state, out, spec)
+        _restore_run(agent, state, out, spec)
+        picked = f"at step {agent.num_timesteps} of {spec.steps}" if state else "from step 0"
+        fresh = "" if agent.exact_env_state or state is None else " with fresh episodes"
+        echo(f"resuming {out} {picked}{fresh}")
     else:
-        _truncate_logs(out, {})
-    logger = RunLogger(out, env, steps, agent.num_timesteps, progress)
-    (out / "checkpoints").mkdir(exist_ok=True)
-
-    def save_checkpoint(agent_: Any, stats: dict[str, float]) -> None:
-        # after every update: the state at an update boundary is all a resume needs
-        data = agent_.checkpoint()
-        data["extra_logs"] = logger.flush()
-        _atomic_torch_save(out / "checkpoint.pt", data)
-        now, before = agent_.num_timesteps, agent_.num_timesteps - int(stats["rollout_steps"])
-        if now // spec.snapshot_every > before // spec.snapshot_every:
-            _atomic_torch_save(out / "checkpoints" / f"step_{now}.pt", data)
-
-    try:
-        if agent.num_timesteps < steps:
-            agent.learn(steps, callback=save_checkpoint, logger=logger)
-        final = agent.checkpoint()
-        final["extra_logs"] = logger.flush()
-        _atomic_torch_save(out / "final.pt", final)
-    finally:
-        logger.close()
-        agent.close()
+        spec = dataclasses.replace(
+            spec, exact_resume=agent.exact_env_state, resume_note=_resume_note(agent)
+        )
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "config.json", spec.to_dict())
+        if spec.resume_note:
+            echo(f"note: {spec.resume_note}")
+    with stop_requests() as stop:
+        interrupted = _run(agent, spec, out, progress, stop)
+    if interrupted is not None:
+        raise InterruptedRunError(
+            f"interrupted at step {interrupted} — resume with: seqpgm rl train --out "
+            f"{shlex.quote(str(out))} --resume",
+            stop.signal_number or signal.SIGINT,
+        )
     recent = agent.recent_returns
     return {
         "run": str(out),
+        "algo": spec.algo,
+        "env": spec.env,
         "steps": agent.num_timesteps,
         "episodes": int(agent._episodes_done.sum()),
         "final_return_20": float(np.mean(recent)) if recent else float("nan"),
+        "final_return_episodes": len(recent),
+        "exact_resume": agent.exact_env_state,
     }
+
+
+def _resume_note(agent: OnPolicyAlgorithm) -> str | None:
+    """What config.json and the log say about a task whose state cannot be captured."""
+    if agent.exact_env_state:
+        return None
+    return (
+        f"exact resume is not possible for {agent.env_state_note}; the run trains and saves "
+        "as usual, and a resume starts fresh episodes from the saved agent, normaliser and "
+        "RNG streams (bit-identical resume needs a gymnasium MuJoCo env or a dmc: task)"
+    )
+
+
+def _run(
+    agent: OnPolicyAlgorithm, spec: RunSpec, out: Path, progress: bool, stop: StopRequest
+) -> int | None:
+    """Train to ``spec.steps`` with checkpoints; the step where a stop request ended it, or
+    None when it ran to the end (``final.pt`` written)."""
+    logger = RunLogger(out, spec.env, spec.steps, agent.num_timesteps, progress)
+    (out / "checkpoints").mkdir(exist_ok=True)
+
+    def save(name: str) -> dict[str, Any]:
+        return _save_checkpoint(agent, logger, out / name)
+
+    def after_update(agent_: OnPolicyAlgorithm, stats: dict[str, float]) -> bool:
+        # the state at an update boundary is all a resume needs
+        now, before = agent_.num_timesteps, agent_.num_timesteps - int(stats["rollout_steps"])
+        snapshot = now // spec.snapshot_every > before // spec.snapshot_every
+        stopping = stop.signal_number is not None
+        if stopping or snapshot or agent_.num_updates % spec.checkpoint_every == 0:
+            data = save("checkpoint.pt")
+            if snapshot:
+                _atomic_torch_save(out / "checkpoints" / f"step_{now}.pt", data)
+        return not stopping
+
+    try:
+        if stop.signal_number is not None:
+            return agent.num_timesteps
+        if agent.num_timesteps < spec.steps:
+            agent.learn(
+                spec.steps - agent.num_timesteps,
+                callback=after_update,
+                logger=logger,
+                reset_num_timesteps=False,
+            )
+        if agent.num_timesteps < spec.steps:  # stopped by a signal
+            return agent.num_timesteps
+        save("checkpoint.pt")  # a later, longer resume continues from the end
+        save("final.pt")
+    finally:
+        logger.close()
+        agent.close()
+    return None
+
+
+def _save_checkpoint(agent: OnPolicyAlgorithm, logger: RunLogger, path: Path) -> dict[str, Any]:
+    """The agent's checkpoint with the log sizes it belongs to, written atomically."""
+    data = agent.checkpoint()
+    data["extra_logs"] = logger.flush()
+    _atomic_torch_save(path, data)
+    return data
 
 
 def _atomic_torch_save(path: Path, data: dict[str, Any]) -> None:
@@ -359,7 +533,9 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run ``episodes`` fresh episodes with a run's agent (final.pt, else checkpoint.pt).
 
-    The evaluation environment is seeded with the training seed + ``seed_offset``.
+    The evaluation environment and the agent's sampling (``predict_generator``) are seeded
+    with the training seed + ``seed_offset``, so an evaluation is a function of the run and
+    these arguments.
 
     Returns
     -------
@@ -380,6 +556,7 @@ def evaluate(
     if not path.exists():
         raise DataError(f"{directory} holds no final.pt or checkpoint.pt to evaluate")
     agent = OnPolicyAlgorithm.load(path)
+    agent.predict_generator.manual_seed(agent.seed + seed_offset)
     env = make_env(agent.env_id, agent.seed + seed_offset, 1)
     returns, lengths = [], []
     try:

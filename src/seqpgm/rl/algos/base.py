@@ -4,18 +4,23 @@ An algorithm subclasses :class:`OnPolicyAlgorithm` and supplies its networks
 (:meth:`_build`), what it stores per step (:meth:`_rollout_fields`, :meth:`_act`), the values
 that bootstrap truncated episodes and rollout ends (:meth:`_state_value`), and its update
 (:meth:`_update`). Everything else — vector environments, observation normalisation, episode
-bookkeeping, RNG handling, saving and resuming — lives here once.
+bookkeeping, RNG handling, frozen parameters, saving and resuming — lives here once.
 
 Determinism: network initialisation uses ``torch.manual_seed(seed)``; every later random draw
-(actions, skills, minibatch order) comes from one ``torch.Generator`` that is part of the
-checkpoint, as are the environments' full states, so a resumed run continues bit-identically.
+of training (actions, skills, minibatch order) comes from one ``torch.Generator``
+(``generator``) that is part of the checkpoint. :meth:`OnPolicyAlgorithm.predict` samples from
+a generator of its own (``predict_generator``, seeded with ``seed + 2**32``), so that calls to
+it never change training. Where the environments' state can be captured (gymnasium MuJoCo envs,
+dm_control tasks) it is part of the checkpoint too, and a resumed run continues
+bit-identically; for any other task a restored agent starts fresh episodes, seeded from the
+run's seed and step count.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Protocol
@@ -26,11 +31,15 @@ from numpy.typing import NDArray
 
 from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.rl.algos._params import FlatParameters
 from seqpgm.rl.normalize import RunningNormalizer
 
 __all__ = ["OnPolicyAlgorithm", "OnPolicyConfig", "RolloutLogger"]
 
 CHECKPOINT_FORMAT = 1
+PREDICT_SEED_OFFSET = 2**32
+"""``predict_generator`` is seeded with ``seed + PREDICT_SEED_OFFSET``: above every training seed
+(seeds lie below 2**32), so it never repeats the training stream of any run."""
 
 
 @dataclass
@@ -120,13 +129,29 @@ class OnPolicyAlgorithm:
         update.
     **hparams
         Fields of the algorithm's config class (e.g. :class:`OnPolicyConfig`).
+
+    Attributes
+    ----------
+    num_timesteps, num_updates : int
+        Environment steps (all envs) and updates so far.
+    generator : torch.Generator
+        Every random draw of training; part of the checkpoint.
+    predict_generator : torch.Generator
+        The draws of :meth:`predict` (seeded with ``seed + 2**32``); reseed it with
+        ``manual_seed`` for a reproducible evaluation.
+    exact_env_state : bool
+        Whether checkpoints hold the environments' exact state (gymnasium MuJoCo envs and
+        dm_control tasks); else ``env_state_note`` says why not, and a restored agent starts
+        fresh episodes.
+    recent_returns : list of float
+        Returns of the last (up to) 20 finished training episodes.
     """
 
     config_class: ClassVar[type[OnPolicyConfig]] = OnPolicyConfig
     algo_name: ClassVar[str] = "base"
 
     def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
-        from seqpgm.rl.envs import make_env
+        from seqpgm.rl.envs import env_state_support, make_env
 
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise InputError(f"seed must be a non-negative integer, got {seed!r}")
@@ -136,24 +161,27 @@ class OnPolicyAlgorithm:
         self.seed = int(seed)
         self.num_envs = num_envs
         self.envs = make_env(env, self.seed, num_envs)
+        self.env_state_note: str | None = env_state_support(self.envs)
         self.obs_dim = int(np.prod(self.envs.single_observation_space.shape))
         self.action_dim = int(np.prod(self.envs.single_action_space.shape))
         torch.manual_seed(self.seed)
         self.net = self._build()
-        self._flat_params, self._flat_grads = _flatten_parameters(self.net)
-        # One flat parameter: Adam, gradient clipping and zeroing are a handful of kernels
-        # instead of ~10 small ops per parameter tensor (that loop was 44 % of an SA minibatch).
+        # one flat parameter buffer for fused Adam, clipping and zeroing, with a frozen mask
+        self._params = FlatParameters(self.net)
+        self._params.groups.update(self._extra_parameter_groups(self._params.groups))
         self.optimizer = torch.optim.Adam(
-            [self._flat_params],
+            [self._params.flat],
             lr=self.config.learning_rate,
             eps=self.config.adam_eps,
             fused=True,
         )
         self.generator = torch.Generator().manual_seed(self.seed)
+        self.predict_generator = torch.Generator().manual_seed(self.seed + PREDICT_SEED_OFFSET)
         self.normalizer = RunningNormalizer((self.obs_dim,), clip=self.config.obs_clip)
         self.num_timesteps = 0
         self.num_updates = 0
         self._obs: NDArray[np.float64] | None = None
+        self._reset_seed: int | None = self.seed  # of the next envs.reset (None: continue)
         self._episode_start = np.ones(num_envs, dtype=bool)
         self._episode_return = np.zeros(num_envs)
         self._episode_length = np.zeros(num_envs, dtype=np.int64)
@@ -223,12 +251,14 @@ class OnPolicyAlgorithm:
         ).numpy()
         self._noise_index = 0
 
+    # predict()'s draws, from a generator of their own: they never shift the training stream
     def _normal_sample(self, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
-        noise = torch.randn(mean.shape, generator=self.generator, dtype=mean.dtype)
+        noise = torch.randn(mean.shape, generator=self.predict_generator, dtype=mean.dtype)
         return mean + std * noise
 
     def _categorical_sample(self, logits: torch.Tensor) -> torch.Tensor:
-        return torch.multinomial(logits.softmax(-1), 1, generator=self.generator).squeeze(-1)
+        probs = logits.softmax(-1)
+        return torch.multinomial(probs, 1, generator=self.predict_generator).squeeze(-1)
 
     def _minibatches(self, size: int) -> Iterator[torch.Tensor]:
         order = torch.randperm(size, generator=self.generator)
@@ -239,23 +269,51 @@ class OnPolicyAlgorithm:
     # -- the loop -------------------------------------------------------------------------------
     def learn(
         self,
-        total_steps: int,
+        total_timesteps: int,
         callback: Callback | None = None,
         logger: RolloutLogger | None = None,
+        reset_num_timesteps: bool = True,
     ) -> OnPolicyAlgorithm:
-        """Train until ``num_timesteps`` reaches ``total_steps`` (environment steps, all envs).
+        """Train for ``total_timesteps`` environment steps (all envs), as Stable-Baselines3.
 
-        The last rollout is shortened so that exactly ``total_steps`` steps are taken (when
-        ``num_envs`` divides it). ``callback(agent, stats)`` runs after every update and may
-        return False to stop.
+        Parameters
+        ----------
+        total_timesteps : int
+            Steps to take, ≥ 1. The last rollout is shortened so that exactly this many are
+            taken (when ``num_envs`` divides it).
+        callback : callable, optional
+            ``callback(agent, stats)`` runs after every update; returning False stops.
+        logger : RolloutLogger, optional
+            Receives episodes, update statistics and (SA) skills.
+        reset_num_timesteps : bool
+            True (default): ``num_timesteps`` starts again from 0, with fresh episodes and an
+            empty episode record, and ``total_timesteps`` more steps are taken. False:
+            continue where the last ``learn`` stopped (same episodes, same counters) for
+            ``total_timesteps`` more steps; ``learn(a)`` then ``learn(b, False)`` is
+            bit-identical to ``learn(a + b)`` when ``a`` is a multiple of
+            ``rollout_length × num_envs``.
+
+        Returns
+        -------
+        self
         """
-        if isinstance(total_steps, bool) or not isinstance(total_steps, int) or total_steps <= 0:
-            raise InputError(f"total_steps must be a positive integer, got {total_steps!r}")
+        if (
+            isinstance(total_timesteps, bool)
+            or not isinstance(total_timesteps, int | np.integer)
+            or total_timesteps <= 0
+        ):
+            raise InputError(f"total_timesteps must be a positive integer, got {total_timesteps!r}")
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+            self.recent_returns = []
+            self._episodes_done[:] = 0
+            self._obs = None  # fresh episodes
+        target = self.num_timesteps + int(total_timesteps)
         if self._obs is None:
-            self._obs, _ = self.envs.reset(seed=self.seed)
+            self._start_episodes()
         self._logger = logger
-        while self.num_timesteps < total_steps:
-            remaining = -(-(total_steps - self.num_timesteps) // self.num_envs)
+        while self.num_timesteps < target:
+            remaining = -(-(target - self.num_timesteps) // self.num_envs)
             started = time.perf_counter()
             batch = self._collect(min(self.config.rollout_length, remaining), logger)
             collected = time.perf_counter()
@@ -275,6 +333,15 @@ class OnPolicyAlgorithm:
                 break
         return self
 
+    def _start_episodes(self) -> None:
+        """Reset every env (seeded with ``_reset_seed`` if one is pending) and the episode
+        bookkeeping: the agent acts on the first observations of new episodes."""
+        self._obs, _ = self.envs.reset(seed=self._reset_seed)
+        self._reset_seed = None
+        self._episode_start = np.ones(self.num_envs, dtype=bool)
+        self._episode_return = np.zeros(self.num_envs)
+        self._episode_length = np.zeros(self.num_envs, dtype=np.int64)
+
     def _collect(self, length: int, logger: RolloutLogger | None) -> dict[str, torch.Tensor]:
         n = self.num_envs
         fields = self._rollout_fields()
@@ -284,8 +351,8 @@ class OnPolicyAlgorithm:
         }
         rewards = np.zeros((length, n))
         dones = np.zeros((length, n), dtype=bool)
-        low = self.envs.single_action_space.low
-        high = self.envs.single_action_space.high
+        space = self.envs.single_action_space
+        low, high, action_shape = space.low, space.high, (n, *space.shape)
         assert self._obs is not None
         obs_raw = self._obs
         self._draw_rollout_noise(length)
@@ -297,7 +364,7 @@ class OnPolicyAlgorithm:
                 action, step_fields = self._act(self._normalized_array(obs_raw, update=True))
                 for name, value in step_fields.items():
                     buffers[name][t] = value
-                env_action = np.clip(action.astype(np.float64), low, high)
+                env_action = np.clip(action.astype(np.float64).reshape(action_shape), low, high)
                 obs_raw, reward, terminated, truncated, infos = self.envs.step(env_action)
                 done = np.logical_or(terminated, truncated)
                 rewards[t] = reward
@@ -342,16 +409,58 @@ class OnPolicyAlgorithm:
 
     def _clip_and_step(self, loss: torch.Tensor) -> float:
         """Backward, clip the global gradient norm (as ``clip_grad_norm_``), one Adam step."""
-        self._flat_grads.zero_()
-        loss.backward()  # accumulates in place into the views of _flat_grads
+        self._params.grads.zero_()
+        loss.backward()  # accumulates in place into the parameters' views of the flat gradient
         return self._clip_and_step_gradients()
 
     def _clip_and_step_gradients(self) -> float:
-        """Clip the gradient already in the flat buffer and take one Adam step."""
-        norm = torch.linalg.vector_norm(self._flat_grads)
-        self._flat_grads.mul_((self.config.max_grad_norm / (norm + 1e-6)).clamp(max=1.0))
-        self.optimizer.step()
-        return float(norm)
+        """Clip the gradient already in the flat buffer and take one Adam step (frozen entries
+        and their Adam moments stay as they are)."""
+        return self._params.clip_and_step(self.optimizer, self.config.max_grad_norm)
+
+    # -- frozen parameters ----------------------------------------------------------------------
+    def _extra_parameter_groups(self, groups: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Names for parts of parameters that :meth:`freeze` accepts, given the indices of each
+        parameter in the flat buffer (SA: ``skills``)."""
+        return {}
+
+    def freeze(self, names: str | Iterable[str]) -> OnPolicyAlgorithm:
+        """Keep these parameters exactly as they are through later updates.
+
+        A frozen entry of the flat parameter buffer gets no gradient, takes no part in the
+        gradient-norm clipping, and neither it nor its Adam moments change in an update (on
+        the autograd path and on SA's hand-written gradient path alike); the other
+        parameters train as before. Frozen names are saved with the agent.
+
+        Parameters
+        ----------
+        names : str or iterable of str
+            Parameter names of ``net.named_parameters()`` (e.g. ``"contexts"``), module
+            prefixes (``"critic_body"``), or an algorithm's named parts (SkillAction:
+            ``"skills"`` for W_S, the rows 0 … M−1 of ``contexts``, and ``"start_context"``).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        InputError
+            For a name that is none of these (the valid ones are listed).
+        """
+        self._params.freeze(names, self.algo_name)
+        return self
+
+    def unfreeze(self, names: str | Iterable[str] | None = None) -> OnPolicyAlgorithm:
+        """Train these frozen names again (all when ``names`` is None); their Adam moments
+        continue from where they were frozen. Returns self."""
+        self._params.unfreeze(names, self.algo_name)
+        return self
+
+    @property
+    def frozen(self) -> tuple[str, ...]:
+        """Names passed to :meth:`freeze` and not released since, in that order."""
+        return tuple(self._params.frozen_names)
 
     # -- prediction -----------------------------------------------------------------------------
     def predict(
@@ -366,26 +475,31 @@ class OnPolicyAlgorithm:
         Parameters
         ----------
         obs : ndarray, shape (obs_dim,) or (B, obs_dim)
+            (or the observation space's own shape, with or without a batch axis)
         state : algorithm-specific recurrent state (the previous skill for SkillAction), or
             None at an episode's first step.
         episode_start : ndarray of bool, shape (B,), optional
             Marks rows whose episode just began (their state is reset).
         deterministic : bool
-            Take the mean action (and the most likely skill) instead of sampling.
+            Take the mean action (and the most likely skill) instead of sampling. Samples come
+            from ``predict_generator``, never from the training generator.
 
         Returns
         -------
         action : ndarray, shape (action_dim,) or (B, action_dim), clipped to the action bounds
+            (the action space's own shape where that has several axes)
         state : the state to pass with the next observation
         """
         array = np.asarray(obs, dtype=np.float64)
-        single = array.ndim == 1
-        batch = array.reshape(1, -1) if single else array.reshape(array.shape[0], -1)
-        if batch.shape[1] != self.obs_dim:
+        space_shape = tuple(self.envs.single_observation_space.shape)
+        one = {space_shape, (self.obs_dim,)}
+        single = array.shape in one
+        if not single and (array.ndim < 2 or array.shape[1:] not in one):
             raise InputError(
-                f"obs must have {self.obs_dim} values per row for {self.env_id}, got shape "
-                f"{array.shape}"
+                f"obs must have {self.obs_dim} values per row for {self.env_id} (shape "
+                f"{space_shape} or (B, *{space_shape})), got shape {array.shape}"
             )
+        batch = array.reshape(1 if single else array.shape[0], -1)
         with torch.no_grad():
             action, state = self._predict(
                 torch.from_numpy(self.normalizer.normalize(batch)),
@@ -393,9 +507,9 @@ class OnPolicyAlgorithm:
                 episode_start,
                 deterministic,
             )
-        low = self.envs.single_action_space.low
-        high = self.envs.single_action_space.high
-        result = np.clip(action.numpy().astype(np.float64), low, high)
+        space = self.envs.single_action_space
+        shape = (batch.shape[0], *space.shape)
+        result = np.clip(action.numpy().astype(np.float64).reshape(shape), space.low, space.high)
         return (result[0] if single else result), state
 
     def _predict(
@@ -408,11 +522,27 @@ class OnPolicyAlgorithm:
         raise NotImplementedError  # pragma: no cover - abstract
 
     # -- saving ---------------------------------------------------------------------------------
+    @property
+    def exact_env_state(self) -> bool:
+        """Whether :meth:`checkpoint` captures the environments' exact state."""
+        return self.env_state_note is None
+
     def checkpoint(self) -> dict[str, Any]:
-        """Everything needed to continue bit-identically; loads with ``weights_only=True``."""
+        """The agent's whole state; loads with ``torch.load(..., weights_only=True)``.
+
+        Weights, optimiser, normaliser, both generators, counters, frozen names and, where
+        :attr:`exact_env_state`, the environments' state and the observations in hand: then
+        :meth:`restore` continues bit-identically. Otherwise ``reset_seed`` is the seed of the
+        fresh episodes a restored agent starts with.
+        """
         from seqpgm.rl.envs import get_env_state
 
-        obs = None if self._obs is None else torch.from_numpy(np.asarray(self._obs).copy())
+        capture = self.exact_env_state and self._obs is not None
+        obs = torch.from_numpy(np.asarray(self._obs).copy()) if capture else None
+        if self._obs is None or capture:
+            reset_seed = self._reset_seed
+        else:  # fresh episodes on resume, seeded by where the run stopped
+            reset_seed = _fresh_episode_seed(self.seed, self.num_timesteps, self.num_envs)
         return {
             "format": CHECKPOINT_FORMAT,
             "algo": self.algo_name,
@@ -424,10 +554,14 @@ class OnPolicyAlgorithm:
             "optimizer": self.optimizer.state_dict(),
             "normalizer": self.normalizer.state_dict(),
             "generator": self.generator.get_state(),
-            "envs": get_env_state(self.envs) if self._obs is not None else None,
+            "predict_generator": self.predict_generator.get_state(),
+            "exact_env_state": self.exact_env_state,
+            "envs": get_env_state(self.envs) if capture else None,
             "obs": obs,
+            "reset_seed": reset_seed,
             "num_timesteps": self.num_timesteps,
             "num_updates": self.num_updates,
+            "frozen": list(self.frozen),
             "episode_start": torch.from_numpy(self._episode_start.copy()),
             "episode_return": torch.from_numpy(self._episode_return.copy()),
             "episode_length": torch.from_numpy(self._episode_length.copy()),
@@ -439,8 +573,11 @@ class OnPolicyAlgorithm:
     def restore(self, state: dict[str, Any]) -> None:
         """Load a :meth:`checkpoint` into this agent (same algorithm, env and sizes).
 
-        A checkpoint whose contents do not fit this agent (another network size, or one
-        written by an incompatible version of seqpgm) raises :class:`DataError`.
+        With the environments' state in it, the agent continues exactly where the checkpoint
+        was taken; without, it starts fresh episodes at its next :meth:`learn` (the counters,
+        weights, normaliser and generators continue). A checkpoint whose contents do not fit
+        this agent (another network size, or one written by an incompatible version of
+        seqpgm) raises :class:`DataError`.
         """
         try:
             self._restore(state)
@@ -461,17 +598,26 @@ class OnPolicyAlgorithm:
         self.optimizer.load_state_dict(state["optimizer"])
         self.normalizer.load_state_dict(state["normalizer"])
         self.generator.set_state(state["generator"])
-        if state["envs"] is not None:
-            set_env_state(self.envs, state["envs"])
-            self._obs = state["obs"].numpy().copy()
+        if "predict_generator" in state:
+            self.predict_generator.set_state(state["predict_generator"])
+        self.unfreeze()
+        if state.get("frozen"):
+            self.freeze(state["frozen"])
         self.num_timesteps = int(state["num_timesteps"])
         self.num_updates = int(state["num_updates"])
-        self._episode_start = state["episode_start"].numpy().copy()
-        self._episode_return = state["episode_return"].numpy().copy()
-        self._episode_length = state["episode_length"].numpy().copy()
         self._episodes_done = state["episodes_done"].numpy().copy()
         self.recent_returns = [float(r) for r in state["recent_returns"]]
         self._load_extra_state(state["extra"])
+        if state["envs"] is not None:
+            set_env_state(self.envs, state["envs"])
+            self._obs = state["obs"].numpy().copy()
+            self._episode_start = state["episode_start"].numpy().copy()
+            self._episode_return = state["episode_return"].numpy().copy()
+            self._episode_length = state["episode_length"].numpy().copy()
+        else:  # the next learn() starts fresh episodes
+            self._obs = None
+        default_seed = None if state["envs"] is not None else self.seed  # older checkpoints
+        self._reset_seed = state.get("reset_seed", default_seed)
 
     def save(self, path: str | Path) -> Path:
         """Write :meth:`checkpoint` atomically to ``path``."""
@@ -501,26 +647,13 @@ class OnPolicyAlgorithm:
         self.envs.close()
 
 
-def _flatten_parameters(net: torch.nn.Module) -> tuple[torch.nn.Parameter, torch.Tensor]:
-    """Make every parameter (and its gradient) a view into one flat buffer.
+def _fresh_episode_seed(seed: int, num_timesteps: int, num_envs: int) -> int:
+    """Seed of the fresh episodes of an agent restored without its environments' state: a
+    function of the run's seed and step count, below the limit of :func:`make_env` seeds."""
+    from seqpgm.rl.envs import SEED_LIMIT
 
-    The module's parameters stay leaves with their own shapes; autograd accumulates into the
-    pre-set ``.grad`` views in place, so the flat gradient is complete after ``backward``.
-    """
-    params = list(net.parameters())
-    total = sum(p.numel() for p in params)
-    flat = torch.nn.Parameter(torch.zeros(total))
-    grads = torch.zeros(total)
-    flat.grad = grads
-    offset = 0
-    with torch.no_grad():
-        for p in params:
-            n = p.numel()
-            flat[offset : offset + n].copy_(p.reshape(-1))
-            p.data = flat.data[offset : offset + n].view_as(p)
-            p.grad = grads[offset : offset + n].view_as(p)
-            offset += n
-    return flat, grads
+    value = np.random.SeedSequence([seed, num_timesteps]).generate_state(1, np.uint64)[0]
+    return int(value) % (SEED_LIMIT - num_envs + 1)
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -41,7 +41,7 @@ from seqpgm.rl.nets import (
     skill_action_sampler,
 )
 
-__all__ = ["SkillAction", "SkillActionConfig"]
+__all__ = ["SkillAction", "SkillActionConfig", "skill_action_advantages"]
 
 
 @dataclass
@@ -79,11 +79,51 @@ class SkillActionConfig(OnPolicyConfig):
             raise ConfigError(f"skill_entropy_coef must be ≥ 0, got {self.skill_entropy_coef!r}")
 
 
+def skill_action_advantages(
+    reward: torch.Tensor,
+    done: torch.Tensor,
+    arrival_value: torch.Tensor,
+    q_value: torch.Tensor,
+    last_value: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Algorithm 1's two advantage streams by GAE, in one pass.
+
+    * skill: δ^O_t = r_t + γ V[s_{t+1}, ô_t] − V[s_t, ô_{t−1}] on the arrival values
+      V (eq. 2.28), which judge the choice of o_t;
+    * action: δ^A_t = r_t + γ Q_O[s_{t+1}, ô_{t+1}] − Q_O[s_t, ô_t], which judge a_t.
+
+    Parameters
+    ----------
+    reward, done : Tensor, shape (T, N)
+        Rewards (truncation bootstraps included) and episode ends, as in :func:`gae`.
+    arrival_value, q_value : Tensor, shape (T, N)
+        V[s_t, ô_{t−1}] and Q_O[s_t, ô_t] of each stored step.
+    last_value : Tensor, shape (N,)
+        V[s_T, ô_{T−1}] after the rollout's last step: both streams bootstrap from it.
+    gamma, lam : float
+        Discount γ and GAE λ.
+
+    Returns
+    -------
+    skill_advantage, action_advantage, action_return : Tensor, shape (T, N)
+        ``action_return = action_advantage + Q_O``, the critic's target (the skill stream's
+        return is not a target: V has no loss of its own).
+    """
+    values = torch.stack([arrival_value, q_value], dim=-1)
+    last = last_value[:, None].expand(-1, 2)
+    advantages, returns = gae(reward, values, done, last, gamma, lam)
+    return advantages[..., 0], advantages[..., 1], returns[..., 1]
+
+
 class SkillAction(OnPolicyAlgorithm):
     """Skill-Action: skills as rows of W_S, an attention skill policy, one action decoder.
 
     ``SkillAction("HalfCheetah-v5", seed=0).learn(1_000_000)``; ``predict(obs, state)``
     returns the action and the skill to pass back as ``state`` with the next observation.
+    ``freeze("skills")`` keeps W_S (rows 0 … M−1 of ``net.contexts``) fixed, e.g. at a transfer
+    switch; ``"start_context"`` names row M.
     """
 
     config_class: ClassVar[type[OnPolicyConfig]] = SkillActionConfig
@@ -112,6 +152,11 @@ class SkillAction(OnPolicyAlgorithm):
             c.query,
             c.state_dependent_std,
         )
+
+    def _extra_parameter_groups(self, groups: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        # W_S is rows 0 … M−1 of ``contexts`` (row-major in the flat buffer), the start row M
+        rows = self.config.num_skills * self.config.embed_dim
+        return {"skills": groups["contexts"][:rows], "start_context": groups["contexts"][rows:]}
 
     def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], type[np.generic]]]:
         return {
@@ -179,14 +224,15 @@ class SkillAction(OnPolicyAlgorithm):
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         c = self.config
-        # one GAE pass for both streams: skill values V[s_t, ô_{t−1}], action values Q_O[s_t, ô_t]
-        values = torch.stack([batch["arrival_value"], batch["q_value"]], dim=-1)
-        last = batch["last_value"][:, None].expand(-1, 2)
-        advantages, returns = gae(
-            batch["reward"], values, batch["done"], last, c.gamma, c.gae_lambda
+        skill_adv, action_adv, action_returns = skill_action_advantages(
+            batch["reward"],
+            batch["done"],
+            batch["arrival_value"],
+            batch["q_value"],
+            batch["last_value"],
+            c.gamma,
+            c.gae_lambda,
         )
-        skill_adv, action_adv = advantages[..., 0], advantages[..., 1]
-        action_returns = returns[..., 1]
         size = skill_adv.numel()
         flat = {k: v.reshape(size, *v.shape[2:]) for k, v in batch.items() if k != "last_value"}
         skill_adv = normalize_advantages(skill_adv.reshape(size))

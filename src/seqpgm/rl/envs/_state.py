@@ -1,391 +1,31 @@
-"""Environments for :mod:`seqpgm.rl`: gymnasium ids and DeepMind Control tasks as vector envs.
+"""Exact state of the vector envs of :func:`~seqpgm.rl.envs.make_env`, for bit-identical resume.
 
-:func:`make_env` turns an id into a gymnasium vector env: any gymnasium id whose action space is a
-``Box`` (the ten MuJoCo ``*-v5`` tasks are the reference set), or a DeepMind Control task written
-``dmc:domain/task``. :func:`get_env_state` / :func:`set_env_state` capture and restore everything
-that decides the next step of such a vector env, as torch tensors and plain Python values, so
-that a run killed and resumed from a checkpoint steps bit-identically to one that was not.
-
-Autoreset
----------
-The vector envs autoreset in gymnasium's ``SAME_STEP`` mode. When sub-env ``i`` ends at a step,
-the observation that step returns for ``i`` is already the first one of its next episode; the
-last observation of the finished episode is ``infos["final_obs"][i]`` and its info dict
-``infos["final_info"]`` (both valid where ``infos["_final_obs"][i]`` is True). A learner that
-bootstraps truncated episodes must take the bootstrap value at ``final_obs``, not at the returned
-observation. (The default ``NEXT_STEP`` mode would instead spend the following step on the reset
-and ignore its action.)
+Possible for gymnasium MuJoCo envs and dm_control tasks, whose whole state seqpgm knows how to
+capture (:func:`env_state_support` says which; other tasks train, save and resume with fresh
+episodes). Every sub-env is wrapped in :class:`StateWrapper`, which captures and loads its
+state inside the process that owns it (an async worker or this one).
 """
 
 from __future__ import annotations
 
-import difflib
-import functools
-import numbers
-import warnings
 from collections.abc import Callable, Mapping
-from types import ModuleType
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
-from numpy.typing import NDArray
+import torch
+from gymnasium.vector import VectorEnv, VectorWrapper
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
-from seqpgm.errors import DependencyError, InputError
+from seqpgm.errors import InputError
+from seqpgm.rl.envs._wrappers import ClipAction
+from seqpgm.rl.envs.dmc import DMC_PREFIX, DMCEnv
 
-try:
-    import gymnasium as gym
-    import torch
-    from gymnasium import spaces
-    from gymnasium.vector import (
-        AsyncVectorEnv,
-        AutoresetMode,
-        SyncVectorEnv,
-        VectorEnv,
-        VectorWrapper,
-    )
-    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
-except ImportError as exc:  # pragma: no cover - the rl extra is installed in development
-    raise DependencyError(
-        f"seqpgm.rl.envs needs gymnasium[mujoco] and torch ({exc}); install them with "
-        "pip install 'seqpgm[rl]'"
-    ) from exc
+__all__ = ["TAG", "StateWrapper", "env_state_support", "get_env_state", "set_env_state"]
 
-__all__ = ["DMC_PREFIX", "get_env_state", "make_env", "set_env_state"]
-
-DMC_PREFIX = "dmc:"
-"""Prefix of DeepMind Control ids: ``dmc:domain/task``, e.g. ``dmc:cartpole/balance``."""
-
+TAG = "seqpgm"
+"""Key of make_env's record in a vector env's metadata."""
 _STATE_FORMAT = 1
-_SEED_LIMIT = 2**32  # dm_control's RandomState takes 32-bit seeds; the same rule for every id
-_TAG = "seqpgm"  # key of make_env's record in the vector env's metadata
-
-
-# --------------------------------------------------------------------------------------------
-# make_env
-# --------------------------------------------------------------------------------------------
-
-
-def make_env(
-    env_id: str,
-    seed: int,
-    num_envs: int = 1,
-    *,
-    asynchronous: bool | None = None,
-    max_episode_steps: int | None = None,
-) -> VectorEnv:
-    """Make a seeded gymnasium vector env of ``num_envs`` copies of a continuous-control task.
-
-    Parameters
-    ----------
-    env_id : str
-        A gymnasium id with a ``Box`` action space (e.g. ``"HalfCheetah-v5"``), or a DeepMind
-        Control task ``"dmc:domain/task"`` (e.g. ``"dmc:cartpole/balance"``).
-    seed : int
-        Sub-env ``i`` uses ``seed + i``: for its first reset when ``reset`` is called without a
-        seed, for its action space, and (dm_control) for the task's random state. The batched
-        ``envs.action_space`` is seeded with ``seed``. Must lie in [0, 2**32 − num_envs].
-    num_envs : int
-        Number of sub-envs, ≥ 1.
-    asynchronous : bool or None
-        True: an ``AsyncVectorEnv`` (one worker process per sub-env); False: a ``SyncVectorEnv``
-        (all in this process). None (default): async exactly when ``num_envs > 1``.
-    max_episode_steps : int or None
-        Time limit in steps, reported as truncation. None keeps the task's own limit (1000 steps
-        for most MuJoCo tasks; dm_control tasks end by their time limit, also a truncation).
-
-    Returns
-    -------
-    gymnasium.vector.VectorEnv
-        Autoresets in ``SAME_STEP`` mode (see the module docstring: the final observation of an
-        episode that ends arrives in ``infos["final_obs"]``). Observations have shape
-        ``(num_envs, obs_dim)``; actions ``(num_envs, act_dim)`` are clipped to the action-space
-        bounds before they reach the task, so unbounded Gaussian samples are fine. For dm_control
-        tasks observations are the task's observation dict flattened, in the order of its
-        observation spec, into one float32 vector, and actions live in [−1, 1] and are rescaled
-        to the task's bounds. Call ``envs.reset()`` to start and ``envs.close()`` at the end.
-
-    Raises
-    ------
-    InputError
-        For an id that is not a str, an unknown gymnasium id (with close names suggested), an
-        unknown dm_control domain or task (with the valid ones listed), a task whose action or
-        observation space is not a ``Box``, or a bad ``seed`` / ``num_envs`` /
-        ``asynchronous`` / ``max_episode_steps``.
-    DependencyError
-        If the task needs a package that is not installed (e.g. dm_control for ``dmc:`` ids).
-    """
-    _check_make_args(env_id, seed, num_envs, asynchronous, max_episode_steps)
-    seed, num_envs = int(seed), int(num_envs)
-    if max_episode_steps is not None:
-        max_episode_steps = int(max_episode_steps)
-    # Built in this process first, so that a bad id or space raises here with a clear message
-    # rather than in a worker process.
-    first = _make_one(env_id, seed, max_episode_steps)
-    tag = {
-        "env_id": env_id,
-        "max_episode_steps": max_episode_steps,
-        "state_support": first.state_support,
-    }
-    env_fns: list[Callable[[], gym.Env]] = [
-        functools.partial(_make_one, env_id, seed + i, max_episode_steps) for i in range(num_envs)
-    ]
-    if asynchronous is None:
-        asynchronous = num_envs > 1
-    envs: VectorEnv
-    if asynchronous:
-        first.close()
-        envs = AsyncVectorEnv(env_fns, autoreset_mode=AutoresetMode.SAME_STEP)
-    else:
-        env_fns[0] = lambda: first
-        envs = SyncVectorEnv(env_fns, autoreset_mode=AutoresetMode.SAME_STEP)
-    envs.action_space.seed(seed)
-    envs.metadata[_TAG] = tag
-    return envs
-
-
-def _check_int(value: Any, name: str, low: int, high: int | None = None) -> None:
-    ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
-    if ok and low <= value and (high is None or value <= high):
-        return
-    valid = f"an int ≥ {low}" if high is None else f"an int in [{low}, {high}]"
-    raise InputError(f"{name} must be {valid}, got {value!r}")
-
-
-def _check_make_args(
-    env_id: Any, seed: Any, num_envs: Any, asynchronous: Any, max_episode_steps: Any
-) -> None:
-    if not isinstance(env_id, str):
-        raise InputError(
-            "env_id must be a str such as 'HalfCheetah-v5' or 'dmc:cartpole/balance', got "
-            f"{type(env_id).__name__} {env_id!r}"
-        )
-    _check_int(num_envs, "num_envs", 1)
-    _check_int(seed, "seed", 0, _SEED_LIMIT - int(num_envs))
-    if asynchronous is not None and not isinstance(asynchronous, bool):
-        raise InputError(f"asynchronous must be None, True or False, got {asynchronous!r}")
-    if max_episode_steps is not None:
-        _check_int(max_episode_steps, "max_episode_steps", 1)
-
-
-def _make_one(env_id: str, seed: int, max_episode_steps: int | None) -> _StateWrapper:
-    """One sub-env: the task, its time limit, action clipping and the state wrapper outside."""
-    env: gym.Env
-    if env_id.startswith(DMC_PREFIX):
-        env = _DMCEnv(*_parse_dmc_id(env_id), seed=seed)
-        if max_episode_steps is not None:
-            env = TimeLimit(env, max_episode_steps)
-    else:
-        env = _make_gym(env_id, max_episode_steps)
-    _check_spaces(env, env_id)
-    wrapped = _StateWrapper(_ClipAction(env), env_id, seed)
-    wrapped.action_space.seed(seed)
-    return wrapped
-
-
-def _make_gym(env_id: str, max_episode_steps: int | None) -> gym.Env:
-    # "module:Id" ids register themselves on import, so only plain ids can be checked up front.
-    if ":" not in env_id and env_id not in gym.registry:
-        raise InputError(_unknown_gym_id(env_id))
-    try:
-        return gym.make(env_id, max_episode_steps=max_episode_steps)
-    except gym.error.DependencyNotInstalled as exc:
-        raise DependencyError(f"{env_id!r} needs a package that is not installed: {exc}") from None
-    except gym.error.Error as exc:
-        raise InputError(f"{_unknown_gym_id(env_id)} (gymnasium: {exc})") from None
-    except ModuleNotFoundError as exc:
-        raise InputError(
-            f"env_id {env_id!r} asks gymnasium to import module {exc.name!r}, which is not "
-            "installed"
-        ) from None
-
-
-def _unknown_gym_id(env_id: str) -> str:
-    by_lower = {name.lower(): name for name in gym.registry}
-    close = difflib.get_close_matches(env_id.lower(), list(by_lower), n=5, cutoff=0.6)
-    message = f"unknown gymnasium environment id {env_id!r}"
-    if close:
-        message += "; did you mean " + ", ".join(repr(by_lower[c]) for c in close) + "?"
-    else:
-        message += "; gymnasium.pprint_registry() lists the registered ids"
-    return message + " (DeepMind Control tasks are written 'dmc:domain/task')"
-
-
-def _check_spaces(env: gym.Env, env_id: str) -> None:
-    problem = None
-    if not isinstance(env.action_space, spaces.Box):
-        problem = (
-            f"{env_id!r} has action space {env.action_space}; seqpgm.rl needs a continuous "
-            "gymnasium.spaces.Box action space (e.g. 'HalfCheetah-v5', 'dmc:cartpole/balance')"
-        )
-    elif not isinstance(env.observation_space, spaces.Box):
-        problem = (
-            f"{env_id!r} has observation space {env.observation_space}; seqpgm.rl needs a "
-            "gymnasium.spaces.Box observation space"
-        )
-    if problem is not None:
-        env.close()
-        raise InputError(problem)
-
-
-# --------------------------------------------------------------------------------------------
-# DeepMind Control tasks as gymnasium envs
-# --------------------------------------------------------------------------------------------
-
-
-def _dmc_suite() -> ModuleType:
-    try:
-        with warnings.catch_warnings():
-            # Importing dm_control probes GLFW for a display and warns when there is none; these
-            # envs never render, so the warning says nothing about them.
-            warnings.filterwarnings("ignore", message=r".*DISPLAY environment variable is missing")
-            from dm_control import suite
-    except ImportError as exc:
-        raise DependencyError(
-            f"DeepMind Control ids ('{DMC_PREFIX}domain/task') need dm_control ({exc}); install "
-            "it with pip install 'seqpgm[rl]'"
-        ) from exc
-    return suite
-
-
-def _parse_dmc_id(env_id: str) -> tuple[str, str]:
-    domain, slash, task = env_id[len(DMC_PREFIX) :].partition("/")
-    if not (domain and slash and task) or "/" in task:
-        raise InputError(
-            f"DeepMind Control ids are written '{DMC_PREFIX}domain/task' (e.g. "
-            f"'{DMC_PREFIX}cartpole/balance'), got {env_id!r}"
-        )
-    tasks_by_domain: Mapping[str, tuple[str, ...]] = _dmc_suite().TASKS_BY_DOMAIN
-    if domain not in tasks_by_domain:
-        close = difflib.get_close_matches(domain, list(tasks_by_domain), n=1)
-        hint = f"did you mean {close[0]!r}? " if close else ""
-        raise InputError(
-            f"unknown dm_control domain {domain!r} in {env_id!r}; {hint}valid domains: "
-            + ", ".join(sorted(tasks_by_domain))
-        )
-    if task not in tasks_by_domain[domain]:
-        raise InputError(
-            f"unknown task {task!r} for dm_control domain {domain!r} in {env_id!r}; valid tasks: "
-            + ", ".join(sorted(tasks_by_domain[domain]))
-        )
-    return domain, task
-
-
-def _dmc_end_flags(timestep: Any) -> tuple[bool, bool]:
-    """(terminated, truncated) of a dm_env TimeStep.
-
-    dm_env marks both kinds of episode end as a LAST step; the discount tells them apart: 0 is a
-    true termination (no value beyond it), > 0 is the time limit, from which a learner should
-    bootstrap.
-    """
-    if not timestep.last():
-        return False, False
-    terminated = bool(timestep.discount == 0)
-    return terminated, not terminated
-
-
-class _DMCEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
-    """A DeepMind Control suite task behind the gymnasium ``Env`` interface.
-
-    Observations: the task's observation dict flattened in its observation-spec order, float32,
-    shape (obs_dim,). Actions: shape (act_dim,) in [−1, 1], rescaled linearly to the task's bounds.
-    """
-
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
-
-    def __init__(self, domain: str, task: str, seed: int) -> None:
-        self.dm_env = _dmc_suite().load(domain, task, task_kwargs={"random": seed})
-        obs_spec = self.dm_env.observation_spec()
-        self._keys = tuple(obs_spec)
-        obs_dim = sum(int(np.prod(obs_spec[key].shape)) for key in self._keys)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
-        act_spec = self.dm_env.action_spec()
-        low, high = (np.asarray(b, np.float64) for b in (act_spec.minimum, act_spec.maximum))
-        self._low = np.broadcast_to(low, act_spec.shape).copy()
-        self._high = np.broadcast_to(high, act_spec.shape).copy()
-        self.action_space = spaces.Box(-1.0, 1.0, act_spec.shape, np.float32)
-
-    def _flatten(self, observation: Mapping[str, Any]) -> NDArray[np.float32]:
-        parts = [np.ravel(observation[key]) for key in self._keys]
-        return np.concatenate(parts).astype(np.float32)
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        super().reset(seed=seed)
-        if seed is not None:
-            # The task draws each episode's initial state from its own RandomState; reseed it in
-            # place, since the task and its helpers hold on to that object.
-            self.dm_env.task.random.seed(seed)
-        timestep = self.dm_env.reset()
-        return self._flatten(timestep.observation), {}
-
-    def step(
-        self, action: NDArray[np.floating]
-    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
-        unit = np.asarray(action, dtype=np.float64)
-        scaled = self._low + (unit + 1.0) * 0.5 * (self._high - self._low)
-        timestep = self.dm_env.step(np.clip(scaled, self._low, self._high))
-        terminated, truncated = _dmc_end_flags(timestep)
-        return (
-            self._flatten(timestep.observation),
-            float(timestep.reward),
-            terminated,
-            truncated,
-            {},
-        )
-
-    def close(self) -> None:
-        self.dm_env.close()
-
-    def get_dmc_state(self) -> dict[str, Any]:
-        """Task random state, the task's simple attributes and the episode step counter."""
-        # dm_control keeps the step counter (which decides the time-limit end) privately.
-        return {
-            "task_random": self.dm_env.task.random.get_state(legacy=False),
-            "task_attrs": _simple_attrs(self.dm_env.task),
-            "step_count": self.dm_env._step_count,
-            "reset_next_step": self.dm_env._reset_next_step,
-        }
-
-    def check_dmc_state(self, saved: Any) -> Callable[[], None]:
-        """Check ``saved`` against this env and return the function that applies it."""
-        _require_keys(saved, {"task_random", "task_attrs", "step_count", "reset_next_step"}, "dmc")
-        _require_type(saved["step_count"], int, "dmc.step_count")
-        _require_type(saved["reset_next_step"], bool, "dmc.reset_next_step")
-        random = saved["task_random"]
-        probe = np.random.RandomState()
-        try:
-            probe.set_state(random)
-        except (TypeError, ValueError, KeyError) as exc:
-            raise _StateMismatchError(
-                f"dmc.task_random is not a RandomState state: {exc}"
-            ) from None
-        apply_attrs = _check_simple_attrs(self.dm_env.task, saved["task_attrs"], "dmc.task_attrs")
-
-        def apply() -> None:
-            self.dm_env.task.random.set_state(random)
-            apply_attrs()
-            self.dm_env._step_count = saved["step_count"]
-            self.dm_env._reset_next_step = saved["reset_next_step"]
-
-        return apply
-
-
-class _ClipAction(gym.ActionWrapper):
-    """Clips actions to the action-space bounds.
-
-    gymnasium's own ``ClipAction`` widens the action space to ±inf, which would hide the bounds
-    from the agent; this one keeps the bounded space.
-    """
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self._low = env.action_space.low
-        self._high = env.action_space.high
-
-    def action(self, action: NDArray[np.floating]) -> NDArray[np.floating]:
-        return np.clip(action, self._low, self._high)
-
 
 # --------------------------------------------------------------------------------------------
 # Exact state of one sub-env
@@ -398,7 +38,7 @@ _WRAPPER_FIELDS: dict[type, tuple[str, ...]] = {
     TimeLimit: ("_elapsed_steps",),
     OrderEnforcing: ("_has_reset",),
     PassiveEnvChecker: (),
-    _ClipAction: (),
+    ClipAction: (),
 }
 # Holds pointers to plugin instances; plugin state itself travels in mjSTATE_PLUGIN.
 _POINTER_FIELDS = frozenset({"plugin_data"})
@@ -452,7 +92,7 @@ def _state_support(env: gym.Env) -> str | None:
     for wrapper in chain:
         if type(wrapper) not in _WRAPPER_FIELDS:
             return f"its wrapper {type(wrapper).__name__} keeps state that seqpgm cannot capture"
-    if isinstance(base, _DMCEnv):
+    if isinstance(base, DMCEnv):
         return None
     try:
         from gymnasium.envs.mujoco import MujocoEnv
@@ -648,7 +288,40 @@ def _copy_value(value: Any) -> Any:
     return value.copy() if isinstance(value, np.ndarray) else value
 
 
-class _StateWrapper(gym.Wrapper):
+def _dmc_state(env: DMCEnv) -> dict[str, Any]:
+    """Task random state, the task's simple attributes and the episode step counter."""
+    # dm_control keeps the step counter (which decides the time-limit end) privately.
+    return {
+        "task_random": env.dm_env.task.random.get_state(legacy=False),
+        "task_attrs": _simple_attrs(env.dm_env.task),
+        "step_count": env.dm_env._step_count,
+        "reset_next_step": env.dm_env._reset_next_step,
+    }
+
+
+def _check_dmc_state(env: DMCEnv, saved: Any) -> Callable[[], None]:
+    """Check ``saved`` against this env and return the function that applies it."""
+    _require_keys(saved, {"task_random", "task_attrs", "step_count", "reset_next_step"}, "dmc")
+    _require_type(saved["step_count"], int, "dmc.step_count")
+    _require_type(saved["reset_next_step"], bool, "dmc.reset_next_step")
+    random = saved["task_random"]
+    probe = np.random.RandomState()
+    try:
+        probe.set_state(random)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise _StateMismatchError(f"dmc.task_random is not a RandomState state: {exc}") from None
+    apply_attrs = _check_simple_attrs(env.dm_env.task, saved["task_attrs"], "dmc.task_attrs")
+
+    def apply() -> None:
+        env.dm_env.task.random.set_state(random)
+        apply_attrs()
+        env.dm_env._step_count = saved["step_count"]
+        env.dm_env._reset_next_step = saved["reset_next_step"]
+
+    return apply
+
+
+class StateWrapper(gym.Wrapper):
     """Outermost wrapper of every sub-env: seeding of the first reset, and exact state.
 
     ``get_state`` returns NumPy arrays and plain values (torch stays out of worker processes);
@@ -687,7 +360,7 @@ class _StateWrapper(gym.Wrapper):
 
     def _make_snapshot(self) -> _MjSnapshot:
         base = self.env.unwrapped
-        if isinstance(base, _DMCEnv):
+        if isinstance(base, DMCEnv):
             physics = base.dm_env.physics
             return _MjSnapshot(physics.model.ptr, physics.data.ptr, resync=True)
         return _MjSnapshot(base.model, base.data, resync=False)
@@ -713,7 +386,7 @@ class _StateWrapper(gym.Wrapper):
             "np_random": _rng_state(base._np_random),
             "np_random_seed": base._np_random_seed,
             "action_space_rng": _rng_state(self.action_space._np_random),
-            "dmc": base.get_dmc_state() if isinstance(base, _DMCEnv) else None,
+            "dmc": _dmc_state(base) if isinstance(base, DMCEnv) else None,
         }
         state.update({key: value for key, value in optional.items() if value is not None})
         return state
@@ -756,9 +429,9 @@ class _StateWrapper(gym.Wrapper):
             _require_type(state["np_random_seed"], int, "np_random_seed")
         np_random = _optional_rng(state, "np_random")
         space_rng = _optional_rng(state, "action_space_rng")
-        is_dmc = isinstance(base, _DMCEnv)
+        is_dmc = isinstance(base, DMCEnv)
         _require(("dmc" in state) == is_dmc, "state and envs disagree on being a dmc: task")
-        apply_dmc = base.check_dmc_state(state["dmc"]) if is_dmc else None
+        apply_dmc = _check_dmc_state(base, state["dmc"]) if is_dmc else None
 
         def apply() -> None:
             apply_wrappers()
@@ -924,8 +597,34 @@ def set_env_state(envs: VectorEnv, state: Mapping[str, Any]) -> None:
         space._np_random = generator
 
 
-def _checked_tag(envs: Any) -> dict[str, Any]:
-    tag = envs.metadata.get(_TAG) if isinstance(envs, VectorEnv) else None
+def env_state_support(envs: VectorEnv) -> str | None:
+    """Whether :func:`get_env_state` can capture ``envs``: None if it can, else why not.
+
+    Parameters
+    ----------
+    envs : gymnasium.vector.VectorEnv
+        A vector env returned by :func:`make_env`.
+
+    Returns
+    -------
+    str or None
+        None for gymnasium MuJoCo envs and dm_control tasks; otherwise one sentence naming
+        the env id and what keeps its state from being captured (e.g. ``"'Pendulum-v1':
+        PendulumEnv is neither a gymnasium MuJoCo env nor a dmc: task"``).
+
+    Raises
+    ------
+    InputError
+        If ``envs`` was not made by :func:`make_env` or is wrapped.
+    """
+    tag = _made_tag(envs)
+    if tag["state_support"] is None:
+        return None
+    return f"{tag['env_id']!r}: {tag['state_support']}"
+
+
+def _made_tag(envs: Any) -> dict[str, Any]:
+    tag = envs.metadata.get(TAG) if isinstance(envs, VectorEnv) else None
     if tag is None:
         raise InputError(
             f"envs must be a vector env made by seqpgm.rl.envs.make_env, got {type(envs).__name__}"
@@ -935,6 +634,11 @@ def _checked_tag(envs: Any) -> dict[str, Any]:
             f"envs is wrapped in {type(envs).__name__}, whose own state would not be saved; pass "
             "the vector env that make_env returned (envs.unwrapped if the wrappers keep no state)"
         )
+    return tag
+
+
+def _checked_tag(envs: Any) -> dict[str, Any]:
+    tag = _made_tag(envs)
     if tag["state_support"] is not None:
         raise InputError(
             f"exact env state is not supported for {tag['env_id']!r}: {tag['state_support']} "

@@ -1,0 +1,23 @@
+"""The algorithm registry: names → ``"module:Class"``, readable without importing torch.
+
+:data:`seqpgm.rl.algos.ALGORITHMS` resolves it to the classes; the command line takes its
+``--algo`` choices from it, so that ``seqpgm rl --help`` needs neither torch nor gymnasium.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["ALGORITHM_PATHS", "resolve_algorithm"]
+
+ALGORITHM_PATHS: dict[str, str] = {
+    "ppo": "seqpgm.rl.algos.ppo:PPO",
+    "sa": "seqpgm.rl.algos.sa:SkillAction",
+}
+"""Every algorithm of :mod:`seqpgm.rl` by its ``--algo`` name."""
+
+
+def resolve_algorithm(name: str) -> type:
+    """The class registered under ``name`` (imports its module)."""
+    module, _, attribute = ALGORITHM_PATHS[name].partition(":")
+    return getattr(importlib.import_module(module), attribute)
