@@ -3,6 +3,8 @@
 import pytest
 import torch
 
+from tests.market import tiny_bars
+
 
 @pytest.fixture(autouse=True)
 def _one_thread():
@@ -11,3 +13,9 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def bars_frame():
+    """One sector of three stocks, three days of minute bars."""
+    return tiny_bars(n_sectors=1, stocks_per_sector=3, days=3)

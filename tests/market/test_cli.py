@@ -98,3 +98,71 @@ def test_seqpgm_market_prints_one_line_on_bad_input(tmp_path):
     assert proc.returncode == 1
     assert proc.stderr.strip().count("\n") == 0 and "does not exist" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_evaluate_prints_the_table_per_symbol(market, tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--data", str(market / "bars.parquet"), "--out", str(run), "--model", "lstm"]
+    args += ["--epochs", "1", "--lag", "10", "--hidden", "4", "--no-progress"]
+    assert runner.invoke(app, args).exit_code == 0
+    result = runner.invoke(app, ["evaluate", "--run", str(run), "--tz", "Asia/Shanghai"])
+    assert result.exit_code == 0, result.output
+    assert "baselines: " in result.output
+    lines = result.output.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("symbol "))
+    assert [line.split()[0] for line in lines[start + 1 : start + 5]] == [
+        "S0_00", "S0_01", "S1_00", "S1_01",
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize("command", ["validate", "train", "evaluate"])
+def test_tz_is_an_option_of_every_data_command(command):
+    assert "--tz" in runner.invoke(app, [command, "--help"]).output
+
+
+def test_validate_with_a_zone_and_adjust(market):
+    data = str(market / "bars.parquet")
+    result = runner.invoke(app, ["validate", "--data", data, "--tz", "Asia/Shanghai"])
+    assert result.exit_code == 0 and "taken as the wall clock of Asia/Shanghai" in result.output
+    result = runner.invoke(app, ["validate", "--data", data, "--tz", "Asia/Shangai"])
+    assert isinstance(result.exception, ConfigError)
+    assert "did you mean Asia/Shanghai" in str(result.exception)
+    result = runner.invoke(app, ["validate", "--data", data, "--adjust"])
+    assert isinstance(result.exception, DataError) and "no adjusted close" in str(result.exception)
+
+
+def test_validate_a_directory_lists_the_files_it_skips(market):
+    result = runner.invoke(app, ["validate", "--data", str(market)])
+    assert result.exit_code == 0, result.output
+    assert "note: skipped 1 file(s) that are not bar files: sectors.csv" in result.output
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=False, timeout=120
+    )
+
+
+def test_market_train_is_the_function_whatever_was_imported_before():
+    proc = _python(
+        "import inspect, seqpgm.market.training\n"
+        "import seqpgm.market as market\n"
+        "market.TrainConfig\n"
+        "from seqpgm.market import TrainConfig, train\n"
+        "assert inspect.isfunction(train), train\n"
+        "assert train is seqpgm.market.training.train and train.__name__ == 'train'\n"
+        "assert market.train is train and TrainConfig.__name__ == 'TrainConfig'\n"
+        "import seqpgm.market.data, seqpgm.market.data.samples\n"
+        "from seqpgm.market import train as again\n"
+        "assert again is train\n"
+    )
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_the_market_commands_import_nothing_heavy():
+    proc = _python(
+        "import sys, seqpgm.market._cli, seqpgm.market\n"
+        "heavy = [m for m in ('pandas', 'numpy', 'torch', 'pyarrow') if m in sys.modules]\n"
+        "assert not heavy, heavy\n"
+    )
+    assert proc.returncode == 0, proc.stderr

@@ -45,23 +45,35 @@ def _cuts(bars: Bars) -> list[pd.Timestamp]:
 @pytest.mark.parametrize("features", ["market", "indicator"])
 @pytest.mark.parametrize("which", ["intraday", "daily"])
 def test_later_data_change_neither_features_nor_labels(request, which, features):
+    """Changing every bar after a cut leaves the windows that end by the cut as they were.
+
+    Windows are compared by the time of their *last* bar, not of the bar they predict: a
+    feature that read one bar ahead would see, from the last window end before the cut, a
+    changed bar, and fail here. Labels are compared by the bar they predict.
+    """
     bars = request.getfixturevalue(which)
     lag = 20 if which == "intraday" else 5
     base = make_dataset(bars, features, lag=lag)
+    window_end = base.timestamps[base.ends]
     checked = 0
     for cut in _cuts(bars):
-        later = bars.frame["timestamp"].to_numpy() > cut.to_datetime64()
+        at = cut.to_datetime64()
+        later = bars.frame["timestamp"].to_numpy() > at
         # The base scaler is kept: refitting it is the training-period question of the next test.
         other = make_dataset(_perturbed(bars, later), features, lag=lag, scaler=base.scaler)
         np.testing.assert_array_equal(other.ends, base.ends)
-        seen = np.flatnonzero(base.target_times() <= cut.to_datetime64())
+        seen = np.flatnonzero(window_end <= at)
         if seen.size == 0:
             continue  # the cut falls in the warm-up
         checked += 1
+        # The window that ends at the cut itself is among them (its next bar did change).
+        assert window_end[seen].max() == at
         np.testing.assert_array_equal(other.windows(seen), base.windows(seen))
-        np.testing.assert_array_equal(other.label3[seen], base.label3[seen])
+        known = np.flatnonzero(base.target_times() <= at)
+        np.testing.assert_array_equal(other.label3[known], base.label3[known])
         # ... while the data after the cut did change what later samples see
-        unseen = np.flatnonzero(base.target_times() > cut.to_datetime64())
+        unseen = np.flatnonzero(window_end > at)
+        assert not np.array_equal(other.windows(unseen), base.windows(unseen))
         assert not np.array_equal(other.label3[unseen], base.label3[unseen])
     assert checked >= 3
 

@@ -1,10 +1,12 @@
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
+import seqpgm.market.training as training
 from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.market._cli import run_market_demo
 from seqpgm.market.synthetic import write_synthetic
@@ -229,3 +231,153 @@ def test_checkpoint_of_another_model_or_fewer_epochs(market, tmp_path):
     torch.save({"format": "something else"}, run / "checkpoint.pt")
     with pytest.raises(DataError, match="not a seqpgm market checkpoint"):
         load_run(run)
+
+
+@pytest.fixture(scope="module")
+def one_epoch(market, tmp_path_factory):
+    """A one-epoch run on binary labels, trained once for the tests that only read it."""
+    run = tmp_path_factory.mktemp("one-epoch") / "run"
+    train(_config(market, labels="binary", epochs=1), run, **QUIET)
+    return run
+
+
+@pytest.fixture
+def own_copy(one_epoch, tmp_path):
+    """A copy of the one-epoch run that a test may change."""
+    shutil.copytree(one_epoch, tmp_path / "run")
+    return tmp_path / "run"
+
+
+def test_metrics_give_the_baselines_beside_the_model(one_epoch):
+    metrics = json.loads((one_epoch / "metrics.json").read_text())
+    predictions = pd.read_parquet(one_epoch / "predictions.parquet")
+    up = predictions["label"].to_numpy()
+    saved = json.loads((one_epoch / "config.json").read_text())
+    counts = saved["data"]["train_labels"]
+    assert (
+        set(counts) == {"not up", "up"}
+        and sum(counts.values()) == saved["data"]["samples"]["train"]
+    )
+    majority = "up" if counts["up"] > counts["not up"] else "not up"
+    baselines = metrics["baselines"]
+    assert baselines["majority"]["class"] == baselines["majority"]["predicts"] == majority
+    expected = up.mean() if majority == "up" else 1 - up.mean()
+    assert baselines["majority"]["accuracy"] == pytest.approx(expected)
+    assert baselines["always_up"]["accuracy"] == pytest.approx(up.mean())
+    assert baselines["always_up"]["recall"] == 1.0
+    assert metrics["constant_prediction"] is None or metrics["predicted_up_rate"] in (0.0, 1.0)
+
+
+def test_a_model_that_predicts_one_class_is_flagged(own_copy, monkeypatch):
+    def always_not_up(model, dataset, samples, batch_size=2048):
+        return np.tile(np.array([0.7, 0.3], dtype=np.float32), (len(samples), 1))
+
+    lines = []
+    monkeypatch.setattr(training, "predict_proba", always_not_up)
+    metrics = evaluate(own_copy, echo=lines.append)
+    assert metrics["constant_prediction"] == "not up" and metrics["predicted_up_rate"] == 0.0
+    flagged = [line for line in lines if line.startswith("warning: the model predicts")]
+    assert flagged == [
+        f"warning: the model predicts {metrics['constant_prediction']!r} for every one of the "
+        f"{metrics['n']:,} test samples: it has learned no more than a constant (see "
+        "docs/deviations.md on DARNN and daily prices)"
+    ]
+    assert json.loads((own_copy / "metrics.json").read_text())["constant_prediction"] == ("not up")
+
+
+def test_a_rare_class_is_warned_about(tmp_path):
+    # A random walk of continuous prices: an unchanged close never happens.
+    rng = np.random.default_rng(0)
+    close = 50 * np.exp(np.cumsum(rng.normal(0, 0.01, (80, 2)), axis=0))
+    frame = pd.DataFrame(
+        {
+            "symbol": np.repeat(["A", "B"], 80),
+            "timestamp": np.tile(pd.bdate_range("2015-01-05", periods=80), 2),
+            "close": close.T.ravel(),
+        }
+    )
+    data = tmp_path / "walk.csv"
+    frame.to_csv(data, index=False)
+    lines = []
+    config = TrainConfig(data=str(data), model="lstm", epochs=1, lag=5, hidden=4)
+    train(config, tmp_path / "run", echo=lines.append, progress=False)
+    rare = [line for line in lines if line.startswith("warning: class 'flat' holds 0.00%")]
+    assert len(rare) == 1 and "--tolerance" in rare[0]
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["data"]["warnings"][0] == rare[0].removeprefix("warning: ")
+
+
+def test_train_reports_every_data_problem_at_once(market, tmp_path):
+    frame = pd.read_parquet(market / "bars.parquet")
+    frame.loc[5, "high"] = frame.loc[5, "low"] - 0.01
+    frame.loc[9, "volume"] = -1.0
+    frame = pd.concat([frame, frame.iloc[[20]]], ignore_index=True)
+    data = tmp_path / "bad.parquet"
+    frame.to_parquet(data, index=False)
+    with pytest.raises(DataError, match="3 problems that the load policy refuses") as caught:
+        train(_config(market, data=str(data)), tmp_path / "run", **QUIET)
+    for kind in ("duplicates", "ohlc", "negative_volume"):
+        assert f"--policy {kind}=drop" in str(caught.value)
+    assert not (tmp_path / "run").exists()
+
+
+def test_time_zone_and_adjust_settings(market, tmp_path):
+    with pytest.raises(ConfigError, match="tz 'Europe/Londn' is not a known time zone"):
+        _config(market, tz="Europe/Londn")
+    with pytest.raises(ConfigError, match="adjust must be true or false"):
+        _config(market, adjust="yes")
+    config = _config(market, tz="Asia/Shanghai", epochs=1)
+    lines = []
+    train(config, tmp_path / "run", echo=lines.append, progress=False)
+    assert "loading: timestamps carry no time zone: taken as the wall clock of Asia/Shanghai" in (
+        " ".join(lines)
+    )
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["config"]["tz"] == (
+        "Asia/Shanghai"
+    )
+
+
+def test_evaluate_prints_baselines_and_the_table_per_symbol(own_copy):
+    lines = []
+    metrics = evaluate(own_copy, echo=lines.append)
+    text = "\n".join(lines)
+    assert "baselines: the training samples' majority class" in text
+    table = next(line for line in lines if line.startswith("symbol ")).splitlines()
+    assert table[0].split() == [
+        "symbol",
+        "n",
+        "accuracy",
+        "precision",
+        "recall",
+        "F1",
+        "up",
+        "pred",
+        "up",
+    ]
+    assert [row.split()[0] for row in table[1:]] == list(metrics["per_symbol"])
+    assert table[1].split()[1] == f"{metrics['per_symbol']['S0_00']['n']:,}"
+
+
+def test_runs_written_before_tz_and_adjust_still_load(market, own_copy):
+    run = own_copy
+    path = run / "config.json"
+    saved = json.loads(path.read_text())
+    for key in ("tz", "adjust"):
+        del saved["config"][key]
+    for key in ("missing_timestamp", "mixed_frequency"):
+        del saved["config"]["policy"][key]
+    del saved["data"]["train_labels"]
+    path.write_text(json.dumps(saved))
+    again = evaluate(run, echo=QUIET["echo"])
+    assert "baselines" in again
+    train(_config(market, labels="binary", epochs=2), run, resume=True, **QUIET)
+
+
+def test_market_train_is_the_function_after_importing_the_module():
+    import seqpgm.market
+    import seqpgm.market.training
+
+    assert seqpgm.market.TrainConfig is seqpgm.market.training.TrainConfig
+    from seqpgm.market import train as function
+
+    assert function is seqpgm.market.training.train and callable(function)

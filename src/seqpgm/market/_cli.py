@@ -37,6 +37,16 @@ class LabelKind(StrEnum):
     binary = "binary"
 
 
+TZ_HELP = (
+    "The exchange's time zone (IANA name, e.g. America/New_York): tz-aware timestamps "
+    "(UTC, offsets) are converted to its wall clock; naive ones are taken as local already."
+)
+ADJUST_HELP = (
+    "Back-adjust open/high/low/close by adj close / close (needs both columns), so that "
+    "splits and dividends do not look like crashes."
+)
+
+
 class Split(StrEnum):
     """Days to evaluate."""
 
@@ -49,16 +59,20 @@ class Split(StrEnum):
 @app.command("validate")
 def validate(
     data: Annotated[Path, typer.Option(help="Bar file (.csv / .parquet) or a directory of them.")],
+    tz: Annotated[str | None, typer.Option(help=TZ_HELP)] = None,
+    adjust: Annotated[bool, typer.Option(help=ADJUST_HELP)] = False,
 ) -> None:
     """Check bar data and print a report; exit 1 when it cannot be used as is.
 
-    Looks for missing columns, unsorted or duplicated rows, NaN / inf, prices ≤ 0, high < low
-    or open / close outside [low, high], negative volume, gaps, and symbols that start late or
-    end early, each with a count and the first rows.
+    Looks for missing columns, rows without a timestamp, unsorted or duplicated rows, NaN /
+    inf, prices ≤ 0, high < low or open / close outside [low, high], negative volume, rows
+    that do not fit the data's frequency (daily / intraday), gaps, and symbols that start late
+    or end early, each with a count and the first rows. Files of a directory that are not bar
+    files are skipped and listed.
     """
     from seqpgm.market.data import validate_bars
 
-    report = validate_bars(data)
+    report = validate_bars(data, tz=tz, adjust=adjust)
     typer.echo(report.format())
     if not report.ok:
         raise typer.Exit(code=1)
@@ -129,10 +143,17 @@ def train(
             "gaps=ffill, early_end=drop, … (see seqpgm.market.LoadPolicy)."
         ),
     ] = None,
+    tz: Annotated[str | None, typer.Option(help=TZ_HELP)] = None,
+    adjust: Annotated[bool, typer.Option(help=ADJUST_HELP)] = False,
     threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
     progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
 ) -> None:
-    """Train a baseline (table 5.2) and evaluate it on the last days."""
+    """Train a baseline (table 5.2) and evaluate it on the last days.
+
+    Every data problem the load policy refuses is reported at once. Ctrl-C (or SIGTERM)
+    stops at the next batch, saves a checkpoint and prints the command that resumes the run
+    where it stopped (exit status 130, or 143).
+    """
     from seqpgm.market.data import LoadPolicy
     from seqpgm.market.training import TrainConfig
     from seqpgm.market.training import train as run_training
@@ -158,6 +179,8 @@ def train(
         val_fraction=val_fraction,
         seed=seed,
         policy=LoadPolicy.parse(policy).to_dict(),
+        tz=tz,
+        adjust=adjust,
     )
     run_training(config, out, resume=resume, echo=typer.echo, progress=progress)
 
@@ -172,11 +195,18 @@ def evaluate(
     out: Annotated[
         Path | None, typer.Option(help="Output directory (default: in the run directory).")
     ] = None,
+    tz: Annotated[
+        str | None, typer.Option(help="The exchange's time zone for --data (default: the run's).")
+    ] = None,
 ) -> None:
-    """Evaluate a trained run: accuracy, precision, recall, F1 (up positive), per symbol."""
+    """Evaluate a trained run: accuracy, precision, recall, F1 (up positive), per symbol.
+
+    Prints the pooled metrics beside the majority-class and always-up baselines, flags a
+    model that predicts one class for every sample, and prints the table per symbol.
+    """
     from seqpgm.market.training import evaluate as run_evaluation
 
-    run_evaluation(run, data, split.value, out, echo=typer.echo)
+    run_evaluation(run, data, split.value, out, echo=typer.echo, tz=tz)
 
 
 def run_market_demo(out: Path, epochs: int = 2) -> dict:

@@ -14,18 +14,23 @@ from numpy.typing import ArrayLike, NDArray
 
 from seqpgm.errors import InputError
 
-__all__ = ["binary_metrics", "grouped_metrics"]
+__all__ = [
+    "baselines",
+    "binary_metrics",
+    "constant_prediction",
+    "format_table",
+    "grouped_metrics",
+]
 
 
-def _from_counts(
-    tp: NDArray[np.float64], fp: NDArray[np.float64], fn: NDArray[np.float64], n: NDArray
-) -> dict[str, NDArray[np.float64]]:
-    with np.errstate(invalid="ignore", divide="ignore"):
+def _from_counts(tp: NDArray, fp: NDArray, fn: NDArray, n: NDArray) -> dict[str, NDArray]:
+    """Scores from the counts of true / false positives, false negatives and samples."""
+    with np.errstate(invalid="ignore"):  # 0 / 0 where nothing is predicted (labelled) up
         precision = np.where(tp + fp > 0, tp / (tp + fp), 0.0)
         recall = np.where(tp + fn > 0, tp / (tp + fn), 0.0)
         f1 = np.where(precision + recall > 0, 2 * precision * recall / (precision + recall), 0.0)
-        tn = n - tp - fp - fn
-        accuracy = np.where(n > 0, (tp + tn) / np.maximum(n, 1), 0.0)
+    tn = n - tp - fp - fn
+    accuracy = (tp + tn) / np.maximum(n, 1)  # 0 without samples
     return {"accuracy": accuracy, "precision": precision, "recall": recall, "f1": f1}
 
 
@@ -88,8 +93,8 @@ def grouped_metrics(
     code = np.asarray(group, dtype=np.int64)
     size = len(names)
 
-    def count(mask: NDArray[np.bool_]) -> NDArray[np.float64]:
-        return np.bincount(code[mask], minlength=size).astype(np.float64)
+    def count(mask: NDArray[np.bool_]) -> NDArray[np.int64]:
+        return np.bincount(code[mask], minlength=size)
 
     n = count(np.ones_like(truth))
     scores = _from_counts(count(truth & pred), count(~truth & pred), count(truth & ~pred), n)
@@ -104,3 +109,66 @@ def grouped_metrics(
             "predicted_up_rate": float(predicted[g] / n[g]),
         }
     return out
+
+
+def baselines(label_up: ArrayLike, majority_up: bool) -> dict[str, dict[str, float | int | str]]:
+    """Metrics of the two constant predictors a model has to beat.
+
+    Parameters
+    ----------
+    label_up : array_like of bool or {0, 1}, shape (N,)
+    majority_up : bool
+        Whether the majority class of the *training* samples is 'up' (the majority-class
+        predictor says that class for every sample; it never sees the labels it is scored on).
+
+    Returns
+    -------
+    dict
+        ``majority`` (with ``predicts``: ``'up'`` or ``'not up'``) and ``always_up``, each the
+        :func:`binary_metrics` of predicting that constant.
+    """
+    shape = np.shape(label_up)
+    return {
+        "majority": {
+            "predicts": "up" if majority_up else "not up",
+            **binary_metrics(label_up, np.full(shape, bool(majority_up))),
+        },
+        "always_up": binary_metrics(label_up, np.full(shape, True)),
+    }
+
+
+def constant_prediction(pred_up: ArrayLike) -> str | None:
+    """``'up'`` or ``'not up'`` when every prediction is that one class, else None.
+
+    A model that answers one class for every sample has learned nothing about the samples,
+    whatever its accuracy; training and evaluation flag it.
+    """
+    pred = np.asarray(pred_up)
+    if pred.size == 0 or (pred.any() and not pred.all()):
+        return None
+    return "up" if pred[0] else "not up"
+
+
+def format_table(groups: dict[str, dict[str, float | int]], name: str = "symbol") -> str:
+    """Per-group metrics as a fixed-width text table, one row per group (percentages).
+
+    Parameters
+    ----------
+    groups : dict
+        ``name → metrics`` as :func:`grouped_metrics` returns them.
+    name : str
+        Header of the first column.
+    """
+    width = max([len(name), *(len(g) for g in groups)])
+    head = (
+        f"{name:<{width}}  {'n':>8}  {'accuracy':>8}  {'precision':>9}  {'recall':>6}  "
+        f"{'F1':>6}  {'up':>6}  {'pred up':>7}"
+    )
+    rows = [head]
+    for group, m in groups.items():
+        rows.append(
+            f"{group:<{width}}  {m['n']:>8,}  {m['accuracy']:>8.2%}  {m['precision']:>9.2%}  "
+            f"{m['recall']:>6.1%}  {m['f1']:>6.1%}  {m['up_rate']:>6.1%}  "
+            f"{m['predicted_up_rate']:>7.1%}"
+        )
+    return "\n".join(rows)

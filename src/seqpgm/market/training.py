@@ -6,9 +6,10 @@ A run directory holds
     The :class:`TrainConfig`, the data it saw (symbols, features, days per split, sample counts,
     a fingerprint, what loading changed) and the model.
 ``checkpoint.pt``
-    Written atomically after every epoch; ``torch.load(..., weights_only=True)`` reads it:
-    model and optimiser state, epochs done, history, scaler statistics, and the best
-    validation weights when there is a validation part.
+    Written atomically after every epoch, and when SIGINT / SIGTERM stops training between two
+    batches; ``torch.load(..., weights_only=True)`` reads it: model and optimiser state, epochs
+    done, history, scaler statistics, the best validation weights when there is a validation
+    part, and (after a stop inside an epoch) the progress of that epoch.
 ``curves.csv``, ``curves.png``
     Loss and accuracy per epoch.
 ``predictions.parquet``
@@ -18,9 +19,9 @@ A run directory holds
     split (table 5.2), and per symbol (and per sector with a sectors file).
 
 Runs are pure functions of the config and seed on CPU (for a fixed number of torch threads):
-the shuffle and dropout of epoch e are seeded by (seed, e), so a run resumed after epoch k
-ends bit-identical to one that was not stopped. The caller's global torch RNG is left as it
-was.
+the shuffle and dropout of epoch e are seeded by (seed, e), and a stop inside an epoch keeps
+the batches done, their sums and the RNG state, so a run resumed after a stop anywhere ends
+bit-identical to one that was not stopped. The caller's global torch RNG is left as it was.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shlex
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -41,9 +44,10 @@ import torch
 from torch import nn
 
 from seqpgm import __version__
+from seqpgm._util.interrupt import StopRequest, stop_requests
 from seqpgm._util.io import atomic_write, output_dir, write_json
 from seqpgm._util.keys import check_known_keys
-from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.errors import ConfigError, DataError, InputError, InterruptedRunError
 from seqpgm.market.data import (
     LABELS,
     SPLITS,
@@ -52,15 +56,33 @@ from seqpgm.market.data import (
     MarketDataset,
     Scaler,
     Sectors,
+    check_zone,
+    label_warnings,
     load_bars,
     make_dataset,
     read_sectors,
+    shift_warnings,
 )
 from seqpgm.market.indicators import FEATURE_SETS
-from seqpgm.market.metrics import binary_metrics, grouped_metrics
+from seqpgm.market.metrics import (
+    baselines,
+    binary_metrics,
+    constant_prediction,
+    format_table,
+    grouped_metrics,
+)
 from seqpgm.market.models import DEFAULT_HIDDEN, MODELS, build_model
 
-__all__ = ["RUN_FILES", "Run", "TrainConfig", "evaluate", "load_run", "predict_proba", "train"]
+__all__ = [
+    "RUN_FILES",
+    "Run",
+    "TrainConfig",
+    "evaluate",
+    "load_run",
+    "predict_proba",
+    "resume_command",
+    "train",
+]
 
 RUN_FILES = (
     "config.json",
@@ -111,6 +133,11 @@ class TrainConfig:
     seed : int
     policy : dict of str to str
         :class:`~seqpgm.market.LoadPolicy` settings; the ones not given take their defaults.
+    tz : str, optional
+        The exchange's time zone (IANA name, e.g. ``America/New_York``): tz-aware timestamps
+        are converted to its wall clock (see :func:`~seqpgm.market.data.read_bars`).
+    adjust : bool
+        Back-adjust open, high, low and close by the adjusted close (needs both closes).
     """
 
     data: str
@@ -131,6 +158,8 @@ class TrainConfig:
     val_fraction: float = 0.0
     seed: int = 0
     policy: dict[str, str] = field(default_factory=dict)
+    tz: str | None = None
+    adjust: bool = False
 
     def __post_init__(self) -> None:
         choices = {"model": MODELS, "features": FEATURE_SETS, "labels": _LABEL_KINDS}
@@ -150,6 +179,9 @@ class TrainConfig:
         _number(self.grad_clip, "grad_clip", low=0.0, strict=True)
         _number(self.tolerance, "tolerance", low=0.0)
         _number(self.dropout, "dropout", low=0.0, high=1.0)
+        check_zone(self.tz, "tz")
+        if not isinstance(self.adjust, bool):
+            raise ConfigError(f"adjust must be true or false, got {self.adjust!r}")
         # Every policy spelled out, so that configs compare equal when they mean the same.
         object.__setattr__(self, "policy", LoadPolicy.parse(self.policy).to_dict())
 
@@ -197,9 +229,14 @@ def _number(
 
 
 def _prepare(
-    config: TrainConfig, data: str, echo: Echo, scaler: Scaler | None = None
+    config: TrainConfig,
+    data: str,
+    echo: Echo,
+    scaler: Scaler | None = None,
+    tz: str | None = None,
 ) -> tuple[Bars, MarketDataset]:
-    bars = load_bars(data, LoadPolicy.parse(config.policy))
+    policy = LoadPolicy.parse(config.policy)
+    bars = load_bars(data, policy, tz=tz or config.tz, adjust=config.adjust)
     for line in bars.actions:
         echo(f"loading: {line}")
     dataset = make_dataset(
@@ -331,7 +368,14 @@ def _check_resumable(config: TrainConfig, saved: TrainConfig, run: Path) -> None
         )
 
 
-def _describe_data(dataset: MarketDataset, bars: Bars) -> dict[str, Any]:
+def _train_labels(dataset: MarketDataset, labels: str) -> dict[str, int]:
+    """Training samples per class of the labels trained on."""
+    names = LABELS if labels == "three" else ("not up", "up")
+    counts = np.bincount(dataset.labels(labels)[dataset.indices("train")], minlength=len(names))
+    return dict(zip(names, counts.tolist(), strict=True))
+
+
+def _describe_data(dataset: MarketDataset, bars: Bars, labels: str) -> dict[str, Any]:
     days = {}
     for code, name in enumerate(SPLITS):
         chosen = dataset.days[dataset.day_split == code]
@@ -344,6 +388,7 @@ def _describe_data(dataset: MarketDataset, bars: Bars) -> dict[str, Any]:
         "feature_names": list(dataset.feature_names),
         "target_index": dataset.target_index,
         "samples": dataset.counts(),
+        "train_labels": _train_labels(dataset, labels),
         "days": days,
         "fingerprint": dataset.fingerprint(),
         "load_actions": list(bars.actions),
@@ -353,13 +398,19 @@ def _describe_data(dataset: MarketDataset, bars: Bars) -> dict[str, Any]:
 
 @dataclass
 class _State:
-    """Training state carried from epoch to epoch (and through checkpoints)."""
+    """Training state carried from epoch to epoch (and through checkpoints).
+
+    ``partial`` is the progress inside an epoch that was interrupted: batches done, their
+    summed loss and correct count, seconds spent, and the torch RNG state after the last of
+    them (the dropout masks); with it a resumed run continues that epoch bit-identically.
+    """
 
     epoch: int = 0
     history: list[dict[str, float]] = field(default_factory=list)
     best: dict[str, torch.Tensor] | None = None
     best_epoch: int | None = None
     best_score: float = -1.0
+    partial: dict[str, Any] | None = None
 
 
 def _checkpoint(model: nn.Module, optimizer, state: _State, scaler: Scaler) -> dict[str, Any]:
@@ -373,6 +424,7 @@ def _checkpoint(model: nn.Module, optimizer, state: _State, scaler: Scaler) -> d
         "best_epoch": state.best_epoch,
         "best_score": state.best_score,
         "scaler": scaler.state(),
+        "partial": state.partial,
     }
 
 
@@ -385,6 +437,19 @@ def _write_curves(path: Path, history: list[dict[str, float]]) -> None:
 # training
 
 
+class _StopError(Exception):
+    """Raised inside an epoch at a safe point (between batches) after a stop request."""
+
+    def __init__(self, partial: dict[str, Any] | None, signal_number: int):
+        super().__init__(signal_number)
+        self.partial = partial
+        self.signal_number = signal_number
+
+
+def _n_batches(n: int, batch_size: int) -> int:
+    return -(-n // batch_size)
+
+
 def _train_epoch(
     model: nn.Module,
     optimizer: torch.optim.Optimizer,
@@ -393,23 +458,44 @@ def _train_epoch(
     config: TrainConfig,
     epoch: int,
     progress: bool,
+    stop: StopRequest,
+    partial: dict[str, Any] | None = None,
 ) -> tuple[float, float]:
+    """One epoch from batch ``partial['batch']`` on (0 without ``partial``).
+
+    Raises
+    ------
+    _StopError
+        When ``stop`` is set before a batch: the progress so far, for the checkpoint.
+    """
     from tqdm import tqdm
 
     model.train()
     torch.manual_seed(_seed(config.seed, epoch, 1))  # the dropout masks of this epoch
     order = train_idx[torch.randperm(train_idx.numel(), generator=_generator(config.seed, epoch))]
-    total_loss, correct = 0.0, 0
-    starts = range(0, order.numel(), config.batch_size)
+    n_batches = _n_batches(order.numel(), config.batch_size)
+    first, total_loss, correct = 0, 0.0, 0
+    if partial is not None:
+        first, total_loss, correct = partial["batch"], partial["total_loss"], partial["correct"]
+        torch.set_rng_state(partial["rng"])
     bar = tqdm(
-        starts,
+        range(first, n_batches),
         desc=f"epoch {epoch + 1}/{config.epochs}",
         unit="batch",
+        total=n_batches,
+        initial=first,
         leave=False,
         disable=None if progress else True,
         file=sys.stderr,
     )
-    for start in bar:
+    for batch in bar:
+        if stop.signal_number is not None:
+            bar.close()
+            done = {"batch": batch, "total_loss": total_loss, "correct": correct}
+            raise _StopError(
+                {**done, "rng": torch.get_rng_state()} if batch else None, stop.signal_number
+            )
+        start = batch * config.batch_size
         x, y = windows.batch(order[start : start + config.batch_size])
         logits = model(x)
         loss = nn.functional.cross_entropy(logits, y)
@@ -434,6 +520,50 @@ def _evaluate_split(
     labels = dataset.labels(config.labels)[samples]
     picked = np.clip(probs[np.arange(labels.size), labels], 1e-12, None)
     return float(-np.log(picked).mean()), float((probs.argmax(1) == labels).mean())
+
+
+_FLAGS = {
+    "model": "--model",
+    "features": "--features",
+    "sectors": "--sectors",
+    "epochs": "--epochs",
+    "lag": "--lag",
+    "labels": "--labels",
+    "tolerance": "--tolerance",
+    "hidden": "--hidden",
+    "dropout": "--dropout",
+    "batch_size": "--batch-size",
+    "lr": "--lr",
+    "test_fraction": "--test-fraction",
+    "val_fraction": "--val-fraction",
+    "seed": "--seed",
+    "tz": "--tz",
+}
+
+
+def resume_command(config: TrainConfig, run: str | os.PathLike[str]) -> str:
+    """The ``seqpgm market train … --resume`` command that continues the run ``run``.
+
+    Settings at their defaults are left out. A config with settings the command line has
+    no option for (``grad_clip``, ``weight_decay``) gets the Python call instead.
+    """
+    defaults = TrainConfig(data=config.data)
+    if (config.grad_clip, config.weight_decay) != (defaults.grad_clip, defaults.weight_decay):
+        return f"seqpgm.market.train(config, {str(run)!r}, resume=True)"
+    parts = ["seqpgm market train", "--data", shlex.quote(config.data)]
+    parts += ["--out", shlex.quote(str(run))]
+    for name, flag in _FLAGS.items():
+        value = getattr(config, name)
+        if value != getattr(defaults, name):
+            parts += [flag, shlex.quote(str(value))]
+    if config.adjust:
+        parts.append("--adjust")
+    parts += [
+        f"--policy {key}={value}"
+        for key, value in config.policy.items()
+        if value != defaults.policy[key]
+    ]
+    return " ".join([*parts, "--resume"])
 
 
 def _start(
@@ -484,6 +614,10 @@ def train(
 
     Raises
     ------
+    InterruptedRunError
+        On SIGINT (Ctrl-C) or SIGTERM during training: the run stops before the next batch,
+        saves a checkpoint of where it is (mid-epoch, resumed bit-identically), and the message
+        gives the command that resumes it.
     SeqpgmError
         For bad settings or data, a run directory holding another run, settings or data that
         differ from those of the run resumed, or an unreadable checkpoint. Nothing saved is
@@ -493,11 +627,20 @@ def train(
     if run.exists() and not run.is_dir():
         raise InputError(f"--out {run} exists and is not a directory")
     saved, resuming = _start(config, run, resume, echo)
-    bars, dataset = _prepare(config, config.data, echo)
+    try:
+        bars, dataset = _prepare(config, config.data, echo)
+    except KeyboardInterrupt:  # Ctrl-C while loading: nothing to save yet
+        raise InterruptedRunError(
+            "interrupted while loading the data, before training: nothing was written",
+            signal.SIGINT,
+        ) from None
     sectors = read_sectors(config.sectors, dataset.symbols) if config.sectors else None
     if sectors is not None:
         echo(sectors.describe())
-    described = _describe_data(dataset, bars)
+    warnings = label_warnings(dataset, config.labels) + shift_warnings(dataset)
+    for line in warnings:
+        echo(f"warning: {line}")
+    described = {**_describe_data(dataset, bars, config.labels), "warnings": warnings}
     if resuming and saved is not None and saved["data"]["fingerprint"] != described["fingerprint"]:
         raise DataError(
             f"the data at {config.data} differ from those the run in {run} was trained on; "
@@ -517,23 +660,7 @@ def train(
         if resuming and not (run / "checkpoint.pt").exists():
             echo(f"{run} has no finished epoch: starting from the first")
         elif resuming:
-            path = run / "checkpoint.pt"
-            checkpoint = _load_checkpoint(path)
-            if checkpoint["epoch"] > config.epochs:
-                raise ConfigError(
-                    f"the run in {run} has done {checkpoint['epoch']} epochs already; "
-                    f"--epochs must be at least that, got {config.epochs}"
-                )
-            _restore(model, checkpoint["model"], path, "model")
-            _restore(optimizer, checkpoint["optimizer"], path, "optimizer state")
-            state = _State(
-                checkpoint["epoch"],
-                list(checkpoint["history"]),
-                checkpoint["best"],
-                checkpoint["best_epoch"],
-                checkpoint["best_score"],
-            )
-            echo(f"resuming {run} after epoch {state.epoch}")
+            state = _resume(model, optimizer, config, run, echo)
         output_dir(run)
         write_json(run / "config.json", _config_json(config, described, model, sectors))
         n_params = sum(p.numel() for p in model.parameters())
@@ -545,6 +672,43 @@ def train(
         )
         _fit(model, optimizer, state, dataset, config, run, progress, echo)
     return _finish(model, state, dataset, config, run, sectors, echo)
+
+
+def _resume(
+    model: nn.Module, optimizer: torch.optim.Optimizer, config: TrainConfig, run: Path, echo: Echo
+) -> _State:
+    """Restore the model, optimiser and training state of the checkpoint in ``run``."""
+    path = run / "checkpoint.pt"
+    checkpoint = _load_checkpoint(path)
+    partial = checkpoint.get("partial")
+    needed = checkpoint["epoch"] + (partial is not None)
+    if needed > config.epochs:
+        done = (
+            f"was interrupted in epoch {needed}"
+            if partial is not None
+            else f"has done {checkpoint['epoch']} epochs already"
+        )
+        raise ConfigError(
+            f"the run in {run} {done}; --epochs must be at least {needed}, got {config.epochs}"
+        )
+    _restore(model, checkpoint["model"], path, "model")
+    _restore(optimizer, checkpoint["optimizer"], path, "optimizer state")
+    state = _State(
+        checkpoint["epoch"],
+        list(checkpoint["history"]),
+        checkpoint["best"],
+        checkpoint["best_epoch"],
+        checkpoint["best_score"],
+        partial,
+    )
+    if partial is None:
+        echo(f"resuming {run} after epoch {state.epoch}")
+    else:
+        echo(
+            f"resuming {run} in epoch {state.epoch + 1} at batch {partial['batch'] + 1} of "
+            f"{partial['n_batches']} (where it was interrupted)"
+        )
+    return state
 
 
 def _config_json(
@@ -581,35 +745,96 @@ def _fit(
     progress: bool,
     echo: Echo,
 ) -> None:
+    """Train epochs ``state.epoch + 1 …`` and checkpoint after each; stop cleanly on a signal."""
     windows = _Windows(dataset, dataset.labels(config.labels))
     train_idx = torch.from_numpy(dataset.indices("train"))
+    n_batches = _n_batches(train_idx.numel(), config.batch_size)
+    with stop_requests() as stop:
+        for epoch in range(state.epoch, config.epochs):
+            partial, state.partial = state.partial, None
+            began = time.perf_counter() - (partial["seconds"] if partial else 0.0)
+            try:
+                loss, accuracy = _train_epoch(
+                    model, optimizer, windows, train_idx, config, epoch, progress, stop, partial
+                )
+            except _StopError as stopped:
+                if stopped.partial is not None:
+                    seconds = time.perf_counter() - began
+                    stopped.partial.update(seconds=seconds, n_batches=n_batches)
+                _interrupted(model, optimizer, state, dataset, config, run, stopped)
+            _end_epoch(
+                model, optimizer, state, dataset, config, run, echo, epoch, loss, accuracy, began
+            )
+        if stop.signal_number is not None:
+            _interrupted(
+                model, optimizer, state, dataset, config, run, _StopError(None, stop.signal_number)
+            )
+
+
+def _end_epoch(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    state: _State,
+    dataset: MarketDataset,
+    config: TrainConfig,
+    run: Path,
+    echo: Echo,
+    epoch: int,
+    loss: float,
+    accuracy: float,
+    began: float,
+) -> None:
+    """Validate, report, checkpoint and write the curves after an epoch."""
+    seconds = time.perf_counter() - began
+    n_train = int(dataset.counts()["train"])
+    row = {
+        "epoch": epoch + 1,
+        "train_loss": loss,
+        "train_accuracy": accuracy,
+        "seconds": seconds,
+        "samples_per_second": n_train / seconds,
+    }
+    line = f"epoch {epoch + 1}/{config.epochs}: train loss {loss:.4f}, accuracy {accuracy:.2%}"
     val_idx = dataset.indices("val")
-    for epoch in range(state.epoch, config.epochs):
-        began = time.perf_counter()
-        loss, accuracy = _train_epoch(model, optimizer, windows, train_idx, config, epoch, progress)
-        seconds = time.perf_counter() - began
-        row = {
-            "epoch": epoch + 1,
-            "train_loss": loss,
-            "train_accuracy": accuracy,
-            "seconds": seconds,
-            "samples_per_second": train_idx.numel() / seconds,
-        }
-        line = f"epoch {epoch + 1}/{config.epochs}: train loss {loss:.4f}, accuracy {accuracy:.2%}"
-        if val_idx.size:
-            row["val_loss"], row["val_accuracy"] = _evaluate_split(model, dataset, val_idx, config)
-            line += f" | val loss {row['val_loss']:.4f}, accuracy {row['val_accuracy']:.2%}"
-            if row["val_accuracy"] > state.best_score:
-                state.best_score = row["val_accuracy"]
-                state.best_epoch = epoch + 1
-                state.best = {k: v.clone() for k, v in model.state_dict().items()}
-        echo(f"{line} | {seconds:.1f} s ({row['samples_per_second']:,.0f} samples/s)")
-        state.epoch = epoch + 1
-        state.history.append(row)
-        _save_checkpoint(
-            run / "checkpoint.pt", _checkpoint(model, optimizer, state, dataset.scaler)
+    if val_idx.size:
+        row["val_loss"], row["val_accuracy"] = _evaluate_split(model, dataset, val_idx, config)
+        line += f" | val loss {row['val_loss']:.4f}, accuracy {row['val_accuracy']:.2%}"
+        if row["val_accuracy"] > state.best_score:
+            state.best_score = row["val_accuracy"]
+            state.best_epoch = epoch + 1
+            state.best = {k: v.clone() for k, v in model.state_dict().items()}
+    echo(f"{line} | {seconds:.1f} s ({row['samples_per_second']:,.0f} samples/s)")
+    state.epoch = epoch + 1
+    state.history.append(row)
+    _save_checkpoint(run / "checkpoint.pt", _checkpoint(model, optimizer, state, dataset.scaler))
+    _write_curves(run / "curves.csv", state.history)
+
+
+def _interrupted(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    state: _State,
+    dataset: MarketDataset,
+    config: TrainConfig,
+    run: Path,
+    stopped: _StopError,
+) -> None:
+    """Save where training stopped and raise :class:`InterruptedRunError`."""
+    state.partial = stopped.partial
+    _save_checkpoint(run / "checkpoint.pt", _checkpoint(model, optimizer, state, dataset.scaler))
+    if stopped.partial is not None:
+        where = (
+            f"epoch {state.epoch + 1}, batch {stopped.partial['batch']}/"
+            f"{stopped.partial['n_batches']}"
         )
-        _write_curves(run / "curves.csv", state.history)
+    else:
+        where = f"the end of epoch {state.epoch}" if state.epoch else "the start of epoch 1"
+    name = signal.Signals(stopped.signal_number).name
+    raise InterruptedRunError(
+        f"interrupted ({name}) at {where}; saved {run / 'checkpoint.pt'} — resume with: "
+        f"{resume_command(config, run)}",
+        stopped.signal_number,
+    )
 
 
 def _finish(
@@ -628,10 +853,12 @@ def _finish(
     if state.best is not None:
         model.load_state_dict(state.best)
         echo(f"evaluating the weights of epoch {state.best_epoch} (best validation accuracy)")
-    metrics = _score(model, dataset, config, "test", run, sectors)
+    train_labels = _train_labels(dataset, config.labels)
+    metrics = _score(model, dataset, config, "test", run, sectors, train_labels)
     metrics["epoch_evaluated"] = state.best_epoch or state.epoch
     write_json(run / "metrics.json", metrics)
-    echo(_summary(metrics))
+    for line in _summary(metrics):
+        echo(line)
     echo(f"wrote {run}")
     return metrics
 
@@ -643,8 +870,12 @@ def _score(
     split: str,
     out: Path,
     sectors: Sectors | None,
+    train_labels: dict[str, int],
 ) -> dict[str, Any]:
-    """Predict ``split``, write predictions.parquet into ``out``, return the metrics."""
+    """Predict ``split``, write predictions.parquet into ``out``, return the metrics.
+
+    ``train_labels`` (class → training samples) gives the majority-class baseline.
+    """
     samples = dataset.indices(split)
     if samples.size == 0:
         raise DataError(f"the {split} split of the data holds no samples")
@@ -676,6 +907,10 @@ def _score(
         metrics["accuracy_3class"] = float((pred_class == label3).mean())
     metrics["model"] = config.model
     metrics["features"] = config.features
+    majority = max(train_labels, key=train_labels.get) if train_labels else "not up"
+    metrics["baselines"] = baselines(label_up, majority == "up")
+    metrics["baselines"]["majority"]["class"] = majority
+    metrics["constant_prediction"] = constant_prediction(pred_up)
     metrics["per_symbol"] = grouped_metrics(label_up, pred_up, codes, dataset.symbols)
     if sectors is not None:
         metrics["per_sector"] = _sector_metrics(label_up, pred_up, codes, dataset, sectors)
@@ -698,13 +933,31 @@ def _sector_metrics(
     return out
 
 
-def _summary(metrics: dict[str, Any]) -> str:
-    return (
+def _summary(metrics: dict[str, Any]) -> list[str]:
+    """The lines printed after training and evaluation: the model, its baselines, a warning."""
+    lines = [
         f"{metrics['split']}: accuracy {metrics['accuracy']:.2%}, precision "
         f"{metrics['precision']:.2%}, recall {metrics['recall']:.2%}, F1 {metrics['f1']:.2%} "
         f"over {metrics['n']:,} samples (up {metrics['up_rate']:.1%}, predicted up "
         f"{metrics['predicted_up_rate']:.1%})"
-    )
+    ]
+    if "baselines" in metrics:
+        majority, up = metrics["baselines"]["majority"], metrics["baselines"]["always_up"]
+        named = repr(majority["class"])
+        if majority["class"] != majority["predicts"]:
+            named += f", so {majority['predicts']!r}"
+        lines.append(
+            f"baselines: the training samples' majority class ({named}) accuracy "
+            f"{majority['accuracy']:.2%}; always 'up' accuracy {up['accuracy']:.2%}, "
+            f"F1 {up['f1']:.2%}"
+        )
+    if metrics.get("constant_prediction"):
+        lines.append(
+            f"warning: the model predicts {metrics['constant_prediction']!r} for every one of "
+            f"the {metrics['n']:,} {metrics['split']} samples: it has learned no more than a "
+            "constant (see docs/deviations.md on DARNN and daily prices)"
+        )
+    return lines
 
 
 # ---------------------------------------------------------------------------------------------
@@ -713,7 +966,11 @@ def _summary(metrics: dict[str, Any]) -> str:
 
 @dataclass(frozen=True)
 class Run:
-    """A trained run, loaded back: its config, model (evaluation mode) and scaler."""
+    """A trained run, loaded back: its config, model (evaluation mode) and scaler.
+
+    ``partial`` is set when training was stopped inside an epoch (the weights are those of
+    that moment; ``train(..., resume=True)`` finishes the run).
+    """
 
     path: Path
     config: TrainConfig
@@ -722,6 +979,7 @@ class Run:
     epoch: int
     epoch_evaluated: int
     saved: dict[str, Any]
+    partial: dict[str, Any] | None = None
 
 
 def load_run(run: str | os.PathLike[str]) -> Run:
@@ -755,7 +1013,8 @@ def load_run(run: str | os.PathLike[str]) -> Run:
     _restore(model, weights, path / "checkpoint.pt", "model")
     model.eval()
     epoch = int(checkpoint["epoch"])
-    return Run(path, config, model, scaler, epoch, checkpoint["best_epoch"] or epoch, saved)
+    evaluated = checkpoint["best_epoch"] or epoch
+    return Run(path, config, model, scaler, epoch, evaluated, saved, checkpoint.get("partial"))
 
 
 def evaluate(
@@ -764,8 +1023,12 @@ def evaluate(
     split: str = "test",
     out: str | os.PathLike[str] | None = None,
     echo: Echo = print,
+    tz: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate a trained run; write ``metrics.json`` and ``predictions.parquet``.
+
+    Prints the pooled metrics, the majority-class and always-up baselines, a warning when the
+    model predicts one class for every sample, and the metrics per symbol.
 
     Parameters
     ----------
@@ -779,6 +1042,10 @@ def evaluate(
     out : path-like, optional
         Where to write; default the run directory for its own data and test split (the
         numbers training wrote), otherwise ``RUN/eval-<data name>-<split>``.
+    echo : callable
+        Where the lines go.
+    tz : str, optional
+        The exchange's time zone for tz-aware timestamps in ``data`` (default: the run's).
 
     Returns
     -------
@@ -788,18 +1055,28 @@ def evaluate(
     loaded = load_run(run)
     config = loaded.config
     source = str(data) if data is not None else config.data
-    _, dataset = _prepare(config, source, echo, scaler=loaded.scaler)
+    _, dataset = _prepare(config, source, echo, scaler=loaded.scaler, tz=check_zone(tz))
     if data is None and dataset.fingerprint() != loaded.saved["data"]["fingerprint"]:
         echo(f"note: the data at {source} changed since the run was trained")
+    partial = loaded.partial
+    if partial is not None:
+        echo(
+            f"note: the run was interrupted in epoch {loaded.epoch + 1} (batch "
+            f"{partial['batch']} of {partial['n_batches']}): these are the weights at that "
+            f"point; finish it with: {resume_command(config, loaded.path)}"
+        )
     sectors = read_sectors(config.sectors, dataset.symbols) if config.sectors else None
     if out is None:
         own = data is None and split == "test"
         out = loaded.path if own else loaded.path / f"eval-{Path(source).stem}-{split}"
     target = output_dir(out)
-    metrics = _score(loaded.model, dataset, config, split, target, sectors)
+    train_labels = loaded.saved["data"].get("train_labels") or _train_labels(dataset, config.labels)
+    metrics = _score(loaded.model, dataset, config, split, target, sectors, train_labels)
     metrics["epoch_evaluated"] = loaded.epoch_evaluated
     metrics["data"] = source
     write_json(target / "metrics.json", metrics)
-    echo(_summary(metrics))
+    for line in _summary(metrics):
+        echo(line)
+    echo(format_table(metrics["per_symbol"]))
     echo(f"wrote {target / 'metrics.json'} and predictions.parquet")
     return metrics
