@@ -67,3 +67,24 @@ class Grid(gym.Env):
 
 if GRID not in gym.registry:
     gym.register(GRID, entry_point=Grid, max_episode_steps=5)
+
+
+CHAIN_STAGGERED = "seqpgm_test/ChainStaggered-v0"  # sub-env seed s: episodes of 2 + s % 2 steps
+CHAIN_ENDS_AT_LIMIT = "seqpgm_test/ChainEndsAtLimit-v0"  # terminates at the time limit (step 3)
+
+
+class StaggeredChain(Chain):
+    """A Chain whose episodes terminate after 2 steps for an even first seed, 3 for an odd one:
+    two sub-envs seeded s and s + 1 start episodes at different steps."""
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self.terminate_at = 2 + seed % 2
+        return super().reset(seed=seed, options=options)
+
+
+if CHAIN_STAGGERED not in gym.registry:
+    gym.register(CHAIN_STAGGERED, entry_point=StaggeredChain, max_episode_steps=10)
+    gym.register(
+        CHAIN_ENDS_AT_LIMIT, entry_point=Chain, kwargs={"terminate_at": 3}, max_episode_steps=3
+    )
