@@ -34,11 +34,18 @@ bench: install
 	@for script in benchmarks/*.py; do echo "# $$script" >&2; $(PY) $$script || exit 1; done
 
 # Mutation testing of the files listed in pyproject.toml [tool.mutmut] (long; not part of CI).
+# Whole files, except base.py and sa.py, of which the return and advantage code: the rollout
+# loop with its bootstraps, the two advantage streams and the values they are built from.
 # Prints the kill rate per file; docs/testing.md says how to read it.
+MUTANTS := 'seqpgm.rl.losses.*' 'seqpgm.rl.normalize.*' \
+	'seqpgm.rl.algos.base.xǁOnPolicyAlgorithmǁ_collect__mutmut_*' \
+	'seqpgm.rl.algos.sa.x_skill_action_advantages__mutmut_*' \
+	'seqpgm.rl.algos.sa.xǁSkillActionǁ_complete_rollout__mutmut_*' \
+	'seqpgm.mrf.envelope.*' 'seqpgm.market.metrics.*' 'seqpgm.market.data.samples.*'
 mutation: install
 	$(PY) -m pip install --quiet 'mutmut==3.8.1'
 	rm -rf mutants
-	$(VENV)/bin/mutmut run || true
+	$(VENV)/bin/mutmut run --max-children 2 $(MUTANTS) || true
 	$(PY) tools/mutation_report.py
 
 clean:
