@@ -112,6 +112,8 @@ def test_an_episode_that_terminates_at_its_time_limit_is_not_bootstrapped():
         agent.close()
     assert batch["reward"][:, 0].tolist() == [1.0, 2.0, 3.0, 1.0, 2.0, 3.0]
     assert batch["done"][:, 0].tolist() == [0, 0, 1, 0, 0, 1]
+    # what the update reads: float32 rewards and done flags, like every other stored field
+    assert batch["reward"].dtype == batch["done"].dtype == torch.float32
 
 
 def test_ppo_ratio_is_new_over_old():
