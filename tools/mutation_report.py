@@ -52,6 +52,8 @@ def main() -> None:
             else:
                 counts["not_checked"] += 1
         judged = counts["killed"] + counts["survived"] + counts["no_tests"]
+        if not judged and not counts["equivalent"]:
+            continue  # a file of which no mutant was selected for this run
         record = {
             "file": str(meta.relative_to(args.mutants)).removesuffix(".meta"),
             "mutants": len(codes),

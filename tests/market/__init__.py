@@ -9,6 +9,8 @@ import pandas as pd
 
 from seqpgm.market.synthetic import synthesize
 
+QUIET = {"echo": lambda line: None, "progress": False}  # train / evaluate without output
+
 
 def tiny_bars(
     n_sectors: int = 2, stocks_per_sector: int = 3, days: int = 5, seed: int = 0, **options

@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from seqpgm.market.synthetic import write_synthetic
 from tests.market import tiny_bars
 
 
@@ -19,3 +20,11 @@ def _one_thread():
 def bars_frame():
     """One sector of three stocks, three days of minute bars."""
     return tiny_bars(n_sectors=1, stocks_per_sector=3, days=3)
+
+
+@pytest.fixture(scope="module")
+def market(tmp_path_factory):
+    """A written synthetic market (bars.parquet, sectors.csv): two sectors of three, 5 days."""
+    folder = tmp_path_factory.mktemp("market")
+    write_synthetic(folder, n_sectors=2, stocks_per_sector=3, days=5, seed=1)
+    return folder

@@ -16,17 +16,8 @@ from typer.testing import CliRunner
 import seqpgm.market.training as training
 from seqpgm.errors import ConfigError, InterruptedRunError
 from seqpgm.market._cli import app
-from seqpgm.market.synthetic import write_synthetic
 from seqpgm.market.training import TrainConfig, resume_command, train
-
-QUIET = {"echo": lambda line: None, "progress": False}
-
-
-@pytest.fixture(scope="module")
-def market(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("market")
-    write_synthetic(folder, n_sectors=2, stocks_per_sector=3, days=5, seed=1)
-    return folder
+from tests.market import QUIET
 
 
 def _config(market, **overrides):

@@ -11,15 +11,7 @@ from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.market._cli import run_market_demo
 from seqpgm.market.synthetic import write_synthetic
 from seqpgm.market.training import TrainConfig, evaluate, load_run, train
-
-QUIET = {"echo": lambda line: None, "progress": False}
-
-
-@pytest.fixture(scope="module")
-def market(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("market")
-    write_synthetic(folder, n_sectors=2, stocks_per_sector=3, days=5, seed=1)
-    return folder
+from tests.market import QUIET
 
 
 def _config(market, **overrides):
