@@ -153,3 +153,13 @@ def test_atomic_outputs_get_the_usual_file_mode(tmp_path):
         os.umask(umask)
     assert os.stat(path).st_mode & 0o777 == 0o644
     assert json.loads(path.read_text()) == {"a": 1}
+
+
+def test_the_installed_distribution_has_the_entry_point_and_version():
+    """What `make demo` and users run: the `seqpgm` script, and the package's own version."""
+    from importlib.metadata import distribution
+
+    dist = distribution("seqpgm")
+    assert dist.version == seqpgm.__version__
+    scripts = {ep.name: ep.value for ep in dist.entry_points if ep.group == "console_scripts"}
+    assert scripts == {"seqpgm": "seqpgm.cli:main"}
