@@ -370,5 +370,53 @@ def test_dac_defaults():
         "entropy_coef": 0.0,
         "obs_clip": 10.0,
         "hidden": [64, 64],
+        "activation": "tanh",
         "num_threads": 1,
     }
+
+
+@pytest.mark.parametrize("algo_cls", [PPO, SkillAction], ids=["ppo", "sa"])
+@pytest.mark.parametrize("value", ["sigmoid", "ReLU", 1, None])
+def test_bad_activation_is_a_config_error(algo_cls, value):
+    with pytest.raises(ConfigError, match="activation must be 'tanh' or 'relu'"):
+        algo_cls.config_class.from_dict({"activation": value})
+
+
+def test_activation_defaults_tanh_for_ppo_and_relu_for_the_thesis_sa():
+    assert PPO.config_class().activation == "tanh"
+    assert SkillAction.config_class().activation == "relu"  # thesis §3.5: ReLU FFNs
+
+
+@pytest.mark.parametrize(
+    ("algo_cls", "activation"), [(PPO, "relu"), (SkillAction, "tanh")], ids=["ppo", "sa"]
+)
+def test_the_rollout_acts_with_the_configured_activation(algo_cls, activation):
+    """The numpy acting path of a rollout gives the modules' action for the other activation:
+    mean + std·noise with the rollout's own action noise."""
+    from tests.rl.chain import CHAIN
+
+    agent = algo_cls(CHAIN, seed=0, rollout_length=6, epochs=1, minibatch_size=6,
+                     activation=activation)  # fmt: skip
+    kind = torch.nn.Tanh if activation == "tanh" else torch.nn.ReLU
+    with torch.no_grad():  # hidden layers that matter: the activation shows in the means
+        for p in agent.net.parameters():
+            p.add_(0.5 * torch.randn(p.shape, generator=torch.Generator().manual_seed(1)))
+    replay = torch.Generator()
+    replay.set_state(agent.generator.get_state())
+    try:
+        assert isinstance(agent.net.critic_body[1], kind)
+        agent._start_episodes()
+        batch = agent._collect(6, None)
+        from seqpgm.rl.algos._noise import RolloutNoise
+
+        normal = RolloutNoise(agent._noise_streams(), 6, 1, replay).arrays["action"][:, 0]
+        obs = batch["obs"][:, 0]
+        with torch.no_grad():
+            if algo_cls is PPO:
+                mean, std = agent.net.policy(obs)
+            else:
+                mean, std = agent.net.action_of(obs, batch["skill"][:, 0])
+        expected = mean + std * torch.from_numpy(normal)
+        torch.testing.assert_close(batch["action"][:, 0], expected, rtol=1e-5, atol=1e-5)
+    finally:
+        agent.close()

@@ -63,10 +63,14 @@ def test_previous_skill_changes_the_skill_policy():
     assert not torch.allclose(logits[0], logits[1])
 
 
+@pytest.mark.parametrize("activation", ["relu", "tanh"])
 @pytest.mark.parametrize("form", [{}, {"num_heads": 2}, {"query": "two_token"}])
-def test_fast_sampler_agrees_with_the_modules(form):
+def test_fast_sampler_agrees_with_the_modules(form, activation):
     torch.manual_seed(2)
-    net = SkillActionNet(obs_dim=5, action_dim=3, **form)
+    net = SkillActionNet(obs_dim=5, action_dim=3, activation=activation, **form)
+    kind = torch.nn.Tanh if activation == "tanh" else torch.nn.ReLU
+    bodies = (net.skill_body, net.action_body, net.critic_body)
+    assert all(isinstance(body[1], kind) for body in bodies)
     with torch.no_grad():
         net.skill_logits.weight.mul_(300.0)  # skills that matter
     obs, prev = torch.randn(64, 5), torch.randint(0, 5, (64,))
@@ -100,12 +104,16 @@ def test_gumbel_skills_follow_the_skill_policy():
     torch.testing.assert_close(frequencies, probs, rtol=0.0, atol=0.01)
 
 
-def test_actor_sampler_agrees_with_the_module():
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_actor_sampler_agrees_with_the_module(activation):
     torch.manual_seed(3)
-    net = ActorCritic(6, 2, hidden=(32, 16))
+    net = ActorCritic(6, 2, hidden=(32, 16), activation=activation)
+    kind = torch.nn.Tanh if activation == "tanh" else torch.nn.ReLU
+    assert isinstance(net.actor_body[1], kind) and isinstance(net.critic_body[3], kind)
     with torch.no_grad():
         net.actor_head.std_param.fill_(-0.5)
-        net.actor_head.mean.weight.mul_(300.0)  # means away from 0, through the tanh
+        # means away from 0, through the tanh (ReLU halves the hidden units: a larger scale)
+        net.actor_head.mean.weight.mul_(300.0 if activation == "tanh" else 2000.0)
         obs, noise = torch.randn(50, 6), torch.randn(50, 2)
         mean, std = net.policy(obs)
         action = actor_sampler(net)(obs.numpy(), noise.numpy())
@@ -119,3 +127,10 @@ def test_actor_critic_shapes():
     mean, std = net.policy(torch.randn(3, 4))
     assert mean.shape == (3, 2) and std.shape == (3, 2)
     assert net.value(torch.randn(3, 4)).shape == (3,)
+
+
+def test_unknown_activation_is_refused_by_the_networks():
+    with pytest.raises(ValueError, match="activation"):
+        ActorCritic(3, 1, activation="sigmoid")
+    with pytest.raises(ValueError, match="activation"):
+        SkillActionNet(3, 1, activation="gelu")

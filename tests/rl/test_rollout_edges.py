@@ -83,7 +83,7 @@ def test_actions_are_clipped_to_the_box_on_both_sides():
     agent.envs.step = record
     planned = iter([5.0, -5.0, 0.25, -0.5, 1.5, -1.5])
 
-    def act(obs):
+    def act(obs, noise):
         return np.full((1, 1), next(planned), np.float32), {
             name: np.zeros((1, *shape), dtype) for name, (shape, dtype) in fields.items()
         }

@@ -10,6 +10,7 @@ import torch
 from seqpgm.errors import ConfigError
 from seqpgm.rl.algos import SkillAction, SkillActionConfig
 from seqpgm.rl.algos import sa as sa_module
+from seqpgm.rl.algos._noise import RolloutNoise
 from seqpgm.rl.algos._sa_gradients import STAT_NAMES
 from seqpgm.rl.algos.sa import skill_action_advantages
 from seqpgm.rl.nets import gaussian_log_prob
@@ -146,18 +147,45 @@ def test_rollout_values_are_the_arrival_value_and_the_q_of_the_skill_taken():
     agent.close()
 
 
-def test_rollout_noise_is_gumbel_and_normal_from_the_training_generator():
+def test_rollout_noise_is_gumbel_then_normal_from_the_training_generator():
+    """SA's streams, in the order drawn: a Gumbel draw per skill, then a normal per action
+    dimension; nothing else is drawn from the generator for a rollout's noise."""
     agent = SkillAction(CHAIN, seed=2, **TINY)
     replay = torch.Generator()
     replay.set_state(agent.generator.get_state())
-    agent._draw_rollout_noise(5)
+    assert list(agent._noise_streams()) == ["skill", "action"]
+    noise = RolloutNoise(agent._noise_streams(), 5, 1, agent.generator)
     uniform = torch.rand((5, 1, 4), generator=replay)
     torch.testing.assert_close(
-        torch.from_numpy(agent._gumbels), -torch.log(-torch.log(uniform)), rtol=0, atol=0
+        torch.from_numpy(noise.arrays["skill"]), -torch.log(-torch.log(uniform)), rtol=0, atol=0
     )
     normal = torch.randn((5, 1, 1), generator=replay)
-    torch.testing.assert_close(torch.from_numpy(agent._noises), normal, rtol=0, atol=0)
+    torch.testing.assert_close(torch.from_numpy(noise.arrays["action"]), normal, rtol=0, atol=0)
     assert torch.equal(agent.generator.get_state(), replay.get_state())
+    agent.close()
+
+
+def test_each_step_acts_on_its_own_row_of_each_stream(monkeypatch):
+    """Step t's skill comes from row t of the Gumbel stream and its action from row t of the
+    normal stream (a shared index read after it was advanced would shift one of them)."""
+    agent = SkillAction(CHAIN, seed=3, **TINY)
+    replay = torch.Generator()
+    replay.set_state(agent.generator.get_state())
+    seen = []
+    original = agent._act
+
+    def spy(obs, noise):
+        seen.append({name: value.copy() for name, value in noise.items()})
+        return original(obs, noise)
+
+    monkeypatch.setattr(agent, "_act", spy)
+    agent._start_episodes()
+    agent._collect(6, None)
+    expected = RolloutNoise(agent._noise_streams(), 6, 1, replay)
+    assert len(seen) == 6
+    for t, rows in enumerate(seen):
+        np.testing.assert_array_equal(rows["skill"], expected.arrays["skill"][t])
+        np.testing.assert_array_equal(rows["action"], expected.arrays["action"][t])
     agent.close()
 
 
@@ -188,12 +216,18 @@ def test_deterministic_predict_takes_the_likeliest_skill_and_the_mean_action():
 
 def test_saved_skill_state_round_trips():
     agent = SkillAction("InvertedPendulum-v5", seed=0, **TINY).learn(30)
+    agent.options.previous[:] = 2  # a state a fresh agent does not have
+    agent.options.steps[:] = 7
     state = agent.checkpoint()
+    assert state["format"] == 2 and set(state["extra"]["options"]) == {"previous", "steps"}
     other = SkillAction("InvertedPendulum-v5", seed=5, **TINY)
+    assert other.options.previous.tolist() == [4] and other.options.steps.tolist() == [0]
     other.restore(state)
-    assert other._prev_skill.tolist() == agent._prev_skill.tolist()
-    assert other._skill_t.tolist() == agent._skill_t.tolist()
-    assert other._prev_skill.dtype == np.int64
+    assert other.options.previous.tolist() == [2]
+    assert other.options.steps.tolist() == [7]
+    assert other.options.previous.dtype == other.options.steps.dtype == np.int64
+    action, skill = other.predict(np.zeros(other.obs_dim), state=np.array([1]))
+    assert skill.shape == (1,) and 0 <= int(skill[0]) < 4 and action.shape == (1,)
     for a in (agent, other):
         a.close()
 

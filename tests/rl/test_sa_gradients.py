@@ -41,16 +41,21 @@ def _agent_with(net: SkillActionNet, **config: float) -> SkillAction:
 
 
 @pytest.mark.parametrize(
-    ("obs_dim", "action_dim", "skills", "embed", "hidden", "coefs"),
+    ("obs_dim", "action_dim", "skills", "embed", "hidden", "coefs", "activation"),
     [
-        (7, 3, 4, 40, (64, 64), (0.5, 0.0, 0.0)),
-        (5, 1, 3, 8, (16,), (0.7, 0.01, 0.05)),
-        (11, 6, 2, 12, (8, 8, 8), (1.0, 0.1, 0.2)),
+        (7, 3, 4, 40, (64, 64), (0.5, 0.0, 0.0), "relu"),
+        (5, 1, 3, 8, (16,), (0.7, 0.01, 0.05), "relu"),
+        (11, 6, 2, 12, (8, 8, 8), (1.0, 0.1, 0.2), "relu"),
+        (7, 3, 4, 40, (64, 64), (0.5, 0.01, 0.05), "tanh"),
+        (11, 6, 2, 12, (8, 8, 8), (1.0, 0.1, 0.2), "tanh"),
     ],
 )
-def test_gradient_equals_autograd(obs_dim, action_dim, skills, embed, hidden, coefs):
+def test_gradient_equals_autograd(obs_dim, action_dim, skills, embed, hidden, coefs, activation):
     torch.manual_seed(0)
-    net = SkillActionNet(obs_dim, action_dim, skills, embed, 1, hidden).double()
+    net = SkillActionNet(
+        obs_dim, action_dim, skills, embed, 1, hidden, activation=activation
+    ).double()
+    assert isinstance(net.critic_body[1], torch.nn.Tanh if activation == "tanh" else torch.nn.ReLU)
     with torch.no_grad():  # away from the small initial output layers, so every term matters
         for p in net.parameters():
             p.add_(0.3 * torch.randn_like(p))

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 __all__ = [
+    "ACTIVATIONS",
     "MLP",
     "ActorCritic",
     "GaussianHead",
@@ -25,6 +26,23 @@ __all__ = [
     "layer_init",
     "skill_action_sampler",
 ]
+
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+"""Hidden-layer activations by their config name."""
+
+# the same activations for the numpy acting paths (ReLU as max(0, x), without a wrapper)
+_NUMPY_ACTIVATIONS: dict[str, Callable[[NDArray[np.float32]], NDArray[np.float32]]] = {
+    "tanh": np.tanh,
+    "relu": partial(np.maximum, 0.0),
+}
+
+
+def activation_module(name: str) -> type[nn.Module]:
+    """The module class of an activation name (a key of :data:`ACTIVATIONS`)."""
+    if name not in ACTIVATIONS:
+        raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {name!r}")
+    return ACTIVATIONS[name]
 
 
 def layer_init(layer: nn.Linear, scale: float = 1.0) -> nn.Linear:
@@ -80,13 +98,22 @@ def gaussian_entropy(std: torch.Tensor) -> torch.Tensor:
 
 
 class ActorCritic(nn.Module):
-    """PPO's separate actor and critic, 64-64 tanh each (the DAC settings)."""
+    """PPO's separate actor and critic, 64-64 tanh each (the DAC settings; ``activation``
+    names another hidden-layer activation, e.g. ``"relu"`` as DAC ran dm_control)."""
 
-    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (64, 64)) -> None:
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        hidden: tuple[int, ...] = (64, 64),
+        activation: str = "tanh",
+    ) -> None:
         super().__init__()
-        self.actor_body = MLP(obs_dim, hidden, nn.Tanh)
+        self.activation = activation
+        module = activation_module(activation)
+        self.actor_body = MLP(obs_dim, hidden, module)
         self.actor_head = GaussianHead(self.actor_body.out_dim, action_dim)
-        self.critic_body = MLP(obs_dim, hidden, nn.Tanh)
+        self.critic_body = MLP(obs_dim, hidden, module)
         self.critic_head = layer_init(nn.Linear(self.critic_body.out_dim, 1), 1e-3)
 
     def policy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -145,6 +172,9 @@ class SkillActionNet(nn.Module):
       Gaussian with tanh mean and state-independent softplus std.
     * One critic Q_O[s_t, ô_t] (eq. 2.40): FFN 64-64 ReLU → 1.
 
+    ``activation`` replaces the ReLU of these FFNs (and of the two-token first-step FFN), e.g.
+    ``"tanh"``; the two-token state token keeps its ReLU.
+
     Options reproduce the author's code: ``query="two_token"`` (the tokens
     LayerNorm(ReLU(Linear(s_t))) and the detached ô_{t−1} attend over W_S separately, their
     outputs concatenated → Linear(2E → M); at an episode's first step a separate FFN
@@ -161,11 +191,14 @@ class SkillActionNet(nn.Module):
         hidden: tuple[int, ...] = (64, 64),
         query: str = "thesis",
         state_dependent_std: bool = False,
+        activation: str = "relu",
     ) -> None:
         super().__init__()
         if query not in ("thesis", "two_token"):
             raise ValueError(f"query must be 'thesis' or 'two_token', got {query!r}")
         self.query_mode = query
+        self.activation = activation
+        module = activation_module(activation)
         self.num_skills = num_skills
         # Rows 0 … M−1 are W_S, row M the episode-start context: one tensor, so that looking up
         # ô_{t−1} needs no concatenation at every step.
@@ -175,18 +208,18 @@ class SkillActionNet(nn.Module):
         self.query = layer_init(nn.Linear(obs_dim + embed_dim, embed_dim))
         self.attention = SkillAttention(embed_dim, num_heads)
         self.norm = nn.LayerNorm(embed_dim)
-        self.skill_body = MLP(embed_dim, hidden, nn.ReLU)
+        self.skill_body = MLP(embed_dim, hidden, module)
         self.skill_logits = layer_init(nn.Linear(self.skill_body.out_dim, num_skills), 1e-3)
-        self.action_body = MLP(obs_dim + embed_dim, hidden, nn.ReLU)
+        self.action_body = MLP(obs_dim + embed_dim, hidden, module)
         self.action_head = GaussianHead(self.action_body.out_dim, action_dim, state_dependent_std)
-        self.critic_body = MLP(obs_dim + embed_dim, hidden, nn.ReLU)
+        self.critic_body = MLP(obs_dim + embed_dim, hidden, module)
         if query == "two_token":
             self.state_token = nn.Sequential(
                 layer_init(nn.Linear(obs_dim, embed_dim)), nn.ReLU(), nn.LayerNorm(embed_dim)
             )
             self.two_token_logits = layer_init(nn.Linear(2 * embed_dim, num_skills), 1e-3)
             self.first_step = nn.Sequential(
-                MLP(obs_dim, (hidden[0],), nn.ReLU),
+                MLP(obs_dim, (hidden[0],), module),
                 layer_init(nn.Linear(hidden[0], num_skills), 1e-3),
             )
         self.critic_head = layer_init(nn.Linear(self.critic_body.out_dim, 1), 1e-3)
@@ -283,7 +316,8 @@ def actor_sampler(
 ) -> Callable[[NDArray[np.float32], NDArray[np.float32]], NDArray[np.float32]]:
     """PPO's acting step, ``sample(obs, noise) -> mean + std·noise``, in numpy.
 
-    The same function as ``net.policy``, valid while the parameters are unchanged; at one
+    The same function as ``net.policy`` (with the net's hidden activation), valid while the
+    parameters are unchanged; at one
     environment step at a time, numpy's per-operation cost is a fraction of torch's. The
     update recomputes every log-probability with the module path.
     """
@@ -291,11 +325,12 @@ def actor_sampler(
     ((mean_wt, mean_b),) = _numpy_layers([(net.actor_head.mean.weight, net.actor_head.mean.bias)])
     with torch.no_grad():
         std = F.softplus(net.actor_head.std_param).float().numpy().copy()
+    act = _NUMPY_ACTIVATIONS[net.activation]
 
     def sample(obs: NDArray[np.float32], noise: NDArray[np.float32]) -> NDArray[np.float32]:
         x = obs
         for weight_t, bias in body:
-            x = np.tanh(x @ weight_t + bias)
+            x = act(x @ weight_t + bias)
         return np.tanh(x @ mean_wt + mean_b) + std * noise
 
     return sample
@@ -316,7 +351,7 @@ def skill_action_sampler(
       the same product and its affine map into the first skill layer; the decoder's first
       layer splits into ``s_t·W_sᵀ`` and a table over the M skill contexts;
     * everything runs as numpy operations on float32 copies of the weights (folded in
-      float64), taken when the sampler is made.
+      float64), taken when the sampler is made, with the net's hidden activation.
 
     Results agree with the module path up to float32 rounding; the update recomputes every
     log-probability with the module path.
@@ -391,7 +426,7 @@ def skill_action_sampler(
     action_layers = _numpy_layers(other_action)
     m, embed_eps = net.num_skills, embed * net.norm.eps
     row_max, row_sum = np.maximum.reduce, np.add.reduce  # without ndarray.max's wrapper
-    relu, exp, tanh = partial(np.maximum, 0.0), np.exp, np.tanh
+    act, exp, tanh = _NUMPY_ACTIVATIONS[net.activation], np.exp, np.tanh
 
     def sample(
         obs: NDArray[np.float32],
@@ -405,13 +440,13 @@ def skill_action_sampler(
         weights /= row_sum(weights, axis=-1, keepdims=True)
         centred = weights @ out_w + out_b
         inv_std = (row_sum(centred * centred, axis=-1, keepdims=True) + embed_eps) ** -0.5
-        x = relu((centred @ skill_w) * inv_std + skill_b)  # eq. 2.36
+        x = act((centred @ skill_w) * inv_std + skill_b)  # eq. 2.36
         for weight_t, bias in skill_layers:
-            x = relu(x @ weight_t + bias)
+            x = act(x @ weight_t + bias)
         skill = np.argmax(x @ logits_w + (logits_b + gumbel), -1)  # eq. 2.37
-        x = relu(product[:, m:] + first_tab[skill])
+        x = act(product[:, m:] + first_tab[skill])
         for weight_t, bias in action_layers:
-            x = relu(x @ weight_t + bias)
+            x = act(x @ weight_t + bias)
         return skill, tanh(x @ mean_w + mean_b) + std_n * noise  # eq. 2.38-2.39
 
     return sample

@@ -2,6 +2,7 @@
 
 from seqpgm.rl._registry import ALGORITHM_PATHS, resolve_algorithm
 from seqpgm.rl.algos.base import OnPolicyAlgorithm, OnPolicyConfig
+from seqpgm.rl.algos.options import HierarchicalAlgorithm, OptionState
 from seqpgm.rl.algos.ppo import PPO
 from seqpgm.rl.algos.sa import SkillAction, SkillActionConfig
 
@@ -13,8 +14,10 @@ ALGORITHMS: dict[str, type[OnPolicyAlgorithm]] = {
 __all__ = [
     "ALGORITHMS",
     "PPO",
+    "HierarchicalAlgorithm",
     "OnPolicyAlgorithm",
     "OnPolicyConfig",
+    "OptionState",
     "SkillAction",
     "SkillActionConfig",
 ]

@@ -4,9 +4,9 @@ With minibatches of 64 an autograd node costs several times its arithmetic on a 
 HalfCheetah-v5 an SA minibatch took 1.7 ms through autograd and takes 0.95 ms here (PPO's,
 through autograd, 0.83 ms). This module computes the same loss as
 :meth:`SkillAction._minibatch_loss` for the thesis form (the attention query of eq. 2.35, one
-head, a state-independent std) in no-grad tensor ops, keeps what the backward pass needs,
-and writes dLoss/dθ into the parameters' ``.grad`` tensors. ``tests/rl/test_sa_gradients.py``
-checks it against autograd.
+head, a state-independent std; ReLU or tanh hidden layers) in no-grad tensor ops, keeps what
+the backward pass needs, and writes dLoss/dθ into the parameters' ``.grad`` tensors.
+``tests/rl/test_sa_gradients.py`` checks it against autograd.
 
 The loss (Algorithm 1) is ``L^O + L^A + c_v·mean((Q_O − R^A)²) − c_O·H[P(o)] − c_A·H[π(a)]``
 with PPO-clip surrogates L^O on the skill log-probabilities and L^A on the action ones.
@@ -42,8 +42,10 @@ STAT_NAMES = (
     "clip_fraction",
 )
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
-# ReLU's backward, the kernel autograd itself runs: grad where output > 0, else 0
+# the activations' backward kernels that autograd itself runs, given the output y:
+# ReLU: grad where y > 0, else 0; tanh: grad·(1 − y²)
 _threshold_backward = torch.ops.aten.threshold_backward
+_tanh_backward = torch.ops.aten.tanh_backward
 
 
 @dataclass
@@ -88,24 +90,29 @@ class _Layer:
         return grad_out @ (self.weight[:, input_from:] if input_from else self.weight)
 
 
-def _relu_forward(layers: list[_Layer], x: torch.Tensor) -> list[torch.Tensor]:
-    """Inputs of every layer and the body's output: [x, h_1, …, h_L]."""
+def _body_forward(layers: list[_Layer], x: torch.Tensor, tanh: bool) -> list[torch.Tensor]:
+    """Inputs of every layer and the body's output: [x, h_1, …, h_L] (ReLU, or tanh)."""
     outputs = [x]
+    activation = torch.tanh if tanh else torch.relu
     for layer in layers:
-        x = torch.relu(layer.forward(x))
+        x = activation(layer.forward(x))
         outputs.append(x)
     return outputs
 
 
-def _relu_backward(
-    layers: list[_Layer], outputs: list[torch.Tensor], grad_out: torch.Tensor, input_from: int = 0
+def _body_backward(
+    layers: list[_Layer],
+    outputs: list[torch.Tensor],
+    grad_out: torch.Tensor,
+    tanh: bool,
+    input_from: int = 0,
 ) -> torch.Tensor:
-    """Backward through ``_relu_forward``; returns d(input[:, input_from:])."""
+    """Backward through ``_body_forward``; returns d(input[:, input_from:])."""
     grad = grad_out
     for i in range(len(layers) - 1, -1, -1):
-        grad = layers[i].backward(
-            outputs[i], _threshold_backward(grad, outputs[i + 1], 0), input_from if i == 0 else 0
-        )
+        y = outputs[i + 1]
+        d_pre = _tanh_backward(grad, y) if tanh else _threshold_backward(grad, y, 0)
+        grad = layers[i].backward(outputs[i], d_pre, input_from if i == 0 else 0)
     return grad
 
 
@@ -125,6 +132,7 @@ class GradientPlan:
             return [_Layer.of(m) for m in seq if isinstance(m, nn.Linear)]
 
         att = net.attention
+        self.tanh = net.activation == "tanh"  # else ReLU
         self.num_skills = net.num_skills
         self.embed_dim = att.embed_dim
         self.scale = att.scale
@@ -206,7 +214,7 @@ def loss_and_gradients(
     density, norm_mean, norm_rstd = torch.native_layer_norm(  # eq. 2.36
         mixed, plan.norm_shape, plan.norm_weight, plan.norm_bias, plan.norm_eps
     )
-    skill_hidden = _relu_forward(plan.skill_body, density)
+    skill_hidden = _body_forward(plan.skill_body, density, plan.tanh)
     logits = plan.skill_logits.forward(skill_hidden[-1])
     log_probs = torch.log_softmax(logits, -1)
     probs = log_probs.exp()
@@ -215,7 +223,7 @@ def loss_and_gradients(
 
     # -- action decoder P(a_t | s_t, ô_t) and critic Q_O[s_t, ô_t], eq. 2.38-2.40 ---------------
     decoder_in = torch.cat([obs, contexts[skill]], 1)
-    action_hidden = _relu_forward(plan.action_body, decoder_in)
+    action_hidden = _body_forward(plan.action_body, decoder_in, plan.tanh)
     mean = torch.tanh(plan.action_mean.forward(action_hidden[-1]))
     std = F.softplus(plan.std_param)
     var = std * std
@@ -231,7 +239,7 @@ def loss_and_gradients(
     )
     d_skill_log_prob, d_action_log_prob = d_log_prob[:, 0], d_log_prob[:, 1]
     entropy = (0.5 + _HALF_LOG_2PI + log_std).sum()
-    critic_hidden = _relu_forward(plan.critic_body, decoder_in)
+    critic_hidden = _body_forward(plan.critic_body, decoder_in, plan.tanh)
     q = plan.critic_head.forward(critic_hidden[-1]).squeeze(1)
     q_error = q - batch.action_return
     value_loss = (q_error * q_error).mean()
@@ -246,7 +254,7 @@ def loss_and_gradients(
     # -- backward: the critic ----------------------------------------------------------------------
     d_q = q_error[:, None] * (2.0 * value_coef / n)  # (B, 1)
     d_critic = plan.critic_head.backward(critic_hidden[-1], d_q)
-    d_skill_context = _relu_backward(plan.critic_body, critic_hidden, d_critic, obs_dim)
+    d_skill_context = _body_backward(plan.critic_body, critic_hidden, d_critic, plan.tanh, obs_dim)
 
     # -- the action decoder: Gaussian log-density, tanh mean, softplus std -----------------------
     d_mean = d_action_log_prob[:, None] * diff / var
@@ -254,7 +262,7 @@ def loss_and_gradients(
     d_std = d_std - entropy_coef / std
     torch.mul(d_std, torch.sigmoid(plan.std_param), out=plan.std_param_grad)
     d_action = plan.action_mean.backward(action_hidden[-1], d_mean * (1.0 - mean * mean))
-    d_skill_context += _relu_backward(plan.action_body, action_hidden, d_action, obs_dim)
+    d_skill_context += _body_backward(plan.action_body, action_hidden, d_action, plan.tanh, obs_dim)
 
     # -- the skill policy: log-softmax and entropy, MLP, LayerNorm, attention, query -------------
     d_logits = probs * -d_skill_log_prob[:, None]  # d log p_o / d logit_j = [j = o] − p_j
@@ -263,7 +271,7 @@ def loss_and_gradients(
         # dH/dlogit_j = −p_j (log p_j + H) per row
         d_logits += (skill_entropy_coef / n) * probs * (log_probs + skill_entropy_rows[:, None])
     d_hidden = plan.skill_logits.backward(skill_hidden[-1], d_logits)
-    d_density = _relu_backward(plan.skill_body, skill_hidden, d_hidden)
+    d_density = _body_backward(plan.skill_body, skill_hidden, d_hidden, plan.tanh)
     d_mixed, d_norm_weight, d_norm_bias = torch.ops.aten.native_layer_norm_backward(
         d_density,
         mixed,

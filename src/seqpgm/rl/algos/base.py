@@ -1,14 +1,18 @@
 """The shared on-policy loop: rollout collection, bootstrapping, minibatches, checkpoints.
 
-An algorithm subclasses :class:`OnPolicyAlgorithm` and supplies its networks
-(:meth:`_build`), what it stores per step (:meth:`_rollout_fields`, :meth:`_act`), the values
-that bootstrap truncated episodes and rollout ends (:meth:`_state_value`), and its update
-(:meth:`_update`). Everything else — vector environments, observation normalisation, episode
-bookkeeping, RNG handling, frozen parameters, saving and resuming — lives here once.
+An algorithm subclasses :class:`OnPolicyAlgorithm` (a hierarchical one
+:class:`~seqpgm.rl.algos.options.HierarchicalAlgorithm`, which carries the previous option) and
+supplies its networks (:meth:`_build`), what it stores per step (:meth:`_rollout_fields`,
+:meth:`_act`), the noise a rollout draws (:meth:`_noise_streams`), the values that bootstrap
+truncated episodes and rollout ends (:meth:`_state_value`), and its update (:meth:`_update`),
+which hands its per-minibatch loss to the shared epochs × minibatches loop
+(:meth:`_train_epochs`). Everything else — vector environments, observation normalisation,
+episode bookkeeping, RNG handling, frozen parameters, saving and resuming — lives here once.
 
 Determinism: network initialisation uses ``torch.manual_seed(seed)``; every later random draw
-of training (actions, skills, minibatch order) comes from one ``torch.Generator``
-(``generator``) that is part of the checkpoint. :meth:`OnPolicyAlgorithm.predict` samples from
+of training (the named noise streams of each rollout, drawn at its start in a fixed order, and
+the minibatch orders) comes from one ``torch.Generator`` (``generator``) that is part of the
+checkpoint. :meth:`OnPolicyAlgorithm.predict` samples from
 a generator of its own (``predict_generator``, seeded with ``seed + 2**32``), so that calls to
 it never change training. Where the environments' state can be captured (gymnasium MuJoCo envs,
 dm_control tasks) it is part of the checkpoint too, and a resumed run continues
@@ -20,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Protocol
@@ -31,12 +35,19 @@ from numpy.typing import NDArray
 
 from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.rl.algos._epochs import run_epochs
+from seqpgm.rl.algos._noise import NoiseStream, RolloutNoise
 from seqpgm.rl.algos._params import FlatParameters
 from seqpgm.rl.normalize import RunningNormalizer
 
 __all__ = ["OnPolicyAlgorithm", "OnPolicyConfig", "RolloutLogger"]
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
+"""2: hierarchical agents save their option state as ``extra["options"]`` (1: SA's
+``prev_skill`` / ``skill_t``)."""
+ACTIVATIONS = ("tanh", "relu")
+"""Hidden-layer activations of the networks: tanh as DAC ran MuJoCo, ReLU as it ran dm_control
+(and as the thesis' SA networks, §3.5)."""
 PREDICT_SEED_OFFSET = 2**32
 """``predict_generator`` is seeded with ``seed + PREDICT_SEED_OFFSET``: above every training seed
 (seeds lie below 2**32), so it never repeats the training stream of any run."""
@@ -44,7 +55,10 @@ PREDICT_SEED_OFFSET = 2**32
 
 @dataclass
 class OnPolicyConfig:
-    """Hyper-parameters shared by the PPO-style algorithms (DAC's settings, thesis §3.5)."""
+    """Hyper-parameters shared by the PPO-style algorithms (DAC's settings, thesis §3.5).
+
+    ``activation`` is that of every hidden layer (one of :data:`ACTIVATIONS`).
+    """
 
     learning_rate: float = 3e-4
     adam_eps: float = 1e-5
@@ -59,6 +73,7 @@ class OnPolicyConfig:
     entropy_coef: float = 0.0
     obs_clip: float = 10.0
     hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
     num_threads: int = 1
 
     def validate(self) -> None:
@@ -82,6 +97,9 @@ class OnPolicyConfig:
                 raise ConfigError(f"{name} must be a number ≥ 0, got {value!r}")
         if not self.hidden or any(not isinstance(w, int) or w < 1 for w in self.hidden):
             raise ConfigError(f"hidden must be positive layer widths, got {self.hidden!r}")
+        if not isinstance(self.activation, str) or self.activation not in ACTIVATIONS:
+            valid = " or ".join(repr(a) for a in ACTIVATIONS)
+            raise ConfigError(f"activation must be {valid}, got {self.activation!r}")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any], where: str = "config") -> OnPolicyConfig:
@@ -113,6 +131,7 @@ class RolloutLogger(Protocol):
 
 
 Callback = Callable[["OnPolicyAlgorithm", dict[str, float]], bool | None]
+MinibatchLoss = Callable[[dict[str, torch.Tensor]], tuple[torch.Tensor | None, torch.Tensor]]
 
 
 class OnPolicyAlgorithm:
@@ -197,10 +216,22 @@ class OnPolicyAlgorithm:
         """Per-step arrays the algorithm stores: name → (shape per env, numpy dtype)."""
         raise NotImplementedError  # pragma: no cover - abstract
 
-    def _act(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
-        """Sample actions (N, action_dim) for normalised observations (N, obs_dim); return
-        them and the per-step fields to store. Acting runs once per environment step, so it
-        works on numpy arrays: a tensor operation costs several times as much there."""
+    def _noise_streams(self) -> dict[str, NoiseStream]:
+        """The noise a rollout draws up front, by name, in the order of the draws (default:
+        ``"action"`` standard normals, one per action dimension)."""
+        return {"action": NoiseStream("normal", (self.action_dim,))}
+
+    def _start_rollout(self, length: int) -> None:
+        """Prepare a rollout of ``length`` steps (e.g. a sampler for the fixed parameters);
+        runs after its noise is drawn."""
+
+    def _act(
+        self, obs: NDArray[np.float32], noise: dict[str, NDArray[np.float32]]
+    ) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
+        """Sample actions (N, action_dim) for normalised observations (N, obs_dim) with this
+        step's rows of the :meth:`_noise_streams` (name → (N, *shape)); return them and the
+        per-step fields to store. Acting runs once per environment step, so it works on
+        numpy arrays: a tensor operation costs several times as much there."""
         raise NotImplementedError  # pragma: no cover - abstract
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
@@ -238,19 +269,6 @@ class OnPolicyAlgorithm:
     def _normalized(self, obs: NDArray[np.float64], update: bool) -> torch.Tensor:
         return torch.from_numpy(self._normalized_array(obs, update))
 
-    def _step_noise(self) -> NDArray[np.float32]:
-        """This step's pre-drawn standard normal numbers (N, action_dim); advances the step."""
-        t = self._noise_index
-        self._noise_index += 1
-        return self._noises[t]
-
-    def _draw_rollout_noise(self, length: int) -> None:
-        # one draw per rollout from the generator instead of one per step
-        self._noises = torch.randn(
-            (length, self.num_envs, self.action_dim), generator=self.generator
-        ).numpy()
-        self._noise_index = 0
-
     # predict()'s draws, from a generator of their own: they never shift the training stream
     def _normal_sample(self, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
         noise = torch.randn(mean.shape, generator=self.predict_generator, dtype=mean.dtype)
@@ -260,11 +278,47 @@ class OnPolicyAlgorithm:
         probs = logits.softmax(-1)
         return torch.multinomial(probs, 1, generator=self.predict_generator).squeeze(-1)
 
-    def _minibatches(self, size: int) -> Iterator[torch.Tensor]:
-        order = torch.randperm(size, generator=self.generator)
-        step = self.config.minibatch_size
-        for start in range(0, size, step):
-            yield order[start : start + step]
+    def _train_epochs(
+        self,
+        batch: dict[str, torch.Tensor],
+        minibatch_loss: MinibatchLoss,
+        stat_names: tuple[str, ...],
+        epochs: int | None = None,
+    ) -> dict[str, float]:
+        """The update's epochs × minibatches loop (:func:`~seqpgm.rl.algos._epochs.run_epochs`)
+        with one clipped Adam step per minibatch.
+
+        Parameters
+        ----------
+        batch : dict of str to Tensor, each (B, …)
+            The flat batch; each minibatch gets every field at its rows.
+        minibatch_loss : callable
+            ``minibatch_loss(minibatch) -> (loss, stats)``: a scalar loss to back-propagate,
+            or None where it wrote dLoss/dθ into the parameters' gradients itself (SA's
+            hand-written path); ``stats`` (S,) are averaged over the minibatches.
+        stat_names : tuple of str
+            The S names of the statistics.
+        epochs : int, optional
+            ``config.epochs`` when None (DAC: 5 per augmented MDP, two calls per update).
+
+        Returns
+        -------
+        dict of str to float
+            The mean statistics by name.
+        """
+
+        def step(minibatch: dict[str, torch.Tensor]) -> torch.Tensor:
+            loss, stats = minibatch_loss(minibatch)
+            if loss is None:
+                self._clip_and_step_gradients()
+            else:
+                self._clip_and_step(loss)
+            return stats
+
+        c = self.config
+        count = c.epochs if epochs is None else epochs
+        means = run_epochs(batch, count, c.minibatch_size, self.generator, step)
+        return dict(zip(stat_names, means.tolist(), strict=True))
 
     # -- the loop -------------------------------------------------------------------------------
     def learn(
@@ -355,13 +409,16 @@ class OnPolicyAlgorithm:
         low, high, action_shape = space.low, space.high, (n, *space.shape)
         assert self._obs is not None
         obs_raw = self._obs
-        self._draw_rollout_noise(length)
+        # one draw per rollout from the generator instead of one per step
+        noise = RolloutNoise(self._noise_streams(), length, n, self.generator)
+        self._start_rollout(length)
         with torch.no_grad():
             for t in range(length):
                 starting = np.flatnonzero(self._episode_start)
                 if starting.size:
                     self._on_episode_start(starting)
-                action, step_fields = self._act(self._normalized_array(obs_raw, update=True))
+                obs = self._normalized_array(obs_raw, update=True)
+                action, step_fields = self._act(obs, noise.step(t))
                 for name, value in step_fields.items():
                     buffers[name][t] = value
                 env_action = np.clip(action.astype(np.float64).reshape(action_shape), low, high)
@@ -668,6 +725,12 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         raise DataError(
             f"checkpoint {source} cannot be read ({type(exc).__name__}: {reason})"
         ) from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(state, dict) or "format" not in state:
         raise DataError(f"{source} is not a seqpgm agent checkpoint (format {CHECKPOINT_FORMAT})")
+    if state["format"] != CHECKPOINT_FORMAT:
+        raise DataError(
+            f"{source} is a seqpgm agent checkpoint of format {state['format']!r}; this version "
+            f"of seqpgm reads format {CHECKPOINT_FORMAT} only (train the agent again, or load "
+            f"it with the seqpgm that wrote it)"
+        )
     return state

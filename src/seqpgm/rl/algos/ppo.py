@@ -14,9 +14,12 @@ from seqpgm.rl.nets import ActorCritic, actor_sampler, gaussian_entropy, gaussia
 
 __all__ = ["PPO"]
 
+STAT_NAMES = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+
 
 class PPO(OnPolicyAlgorithm):
-    """Proximal policy optimisation: Gaussian actor and value critic, 64-64 tanh each.
+    """Proximal policy optimisation: Gaussian actor and value critic, 64-64 tanh each
+    (``activation="relu"`` for ReLU, as DAC ran dm_control).
 
     ``PPO("HalfCheetah-v5", seed=0).learn(1_000_000)``; hyper-parameters are the fields of
     :class:`~seqpgm.rl.algos.base.OnPolicyConfig` (Adam 3e-4, γ 0.99, λ 0.95, rollout 2048,
@@ -28,18 +31,20 @@ class PPO(OnPolicyAlgorithm):
     net: ActorCritic
 
     def _build(self) -> ActorCritic:
-        return ActorCritic(self.obs_dim, self.action_dim, tuple(self.config.hidden))
+        c = self.config
+        return ActorCritic(self.obs_dim, self.action_dim, tuple(c.hidden), c.activation)
 
     def _rollout_fields(self) -> dict[str, tuple[tuple[int, ...], type[np.generic]]]:
         return {"obs": ((self.obs_dim,), np.float32), "action": ((self.action_dim,), np.float32)}
 
-    def _act(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
-        action = self._sampler(obs, self._step_noise())
-        return action, {"obs": obs, "action": action}
-
-    def _draw_rollout_noise(self, length: int) -> None:
-        super()._draw_rollout_noise(length)
+    def _start_rollout(self, length: int) -> None:
         self._sampler = actor_sampler(self.net)  # parameters are fixed for the rollout
+
+    def _act(
+        self, obs: NDArray[np.float32], noise: dict[str, NDArray[np.float32]]
+    ) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
+        action = self._sampler(obs, noise["action"])
+        return action, {"obs": obs, "action": action}
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
         obs = store["obs"].reshape(-1, self.obs_dim)
@@ -62,36 +67,30 @@ class PPO(OnPolicyAlgorithm):
             config.gae_lambda,
         )
         size = advantages.numel()
-        obs = batch["obs"].reshape(size, -1)
-        actions = batch["action"].reshape(size, -1)
-        old_log_prob = batch["log_prob"].reshape(size)
-        advantages = normalize_advantages(advantages.reshape(size))
-        returns = returns.reshape(size)
-        totals = {
-            "policy_loss": 0.0,
-            "value_loss": 0.0,
-            "entropy": 0.0,
-            "approx_kl": 0.0,
-            "clip_fraction": 0.0,
+        flat = {
+            "obs": batch["obs"].reshape(size, -1),
+            "action": batch["action"].reshape(size, -1),
+            "old_log_prob": batch["log_prob"].reshape(size),
+            "advantage": normalize_advantages(advantages.reshape(size)),
+            "return": returns.reshape(size),
         }
-        count = 0
-        for _ in range(config.epochs):
-            for index in self._minibatches(size):
-                mean, std = self.net.policy(obs[index])
-                log_prob = gaussian_log_prob(actions[index], mean, std)
-                policy_loss, kl, clipped = ppo_clip_loss(
-                    log_prob, old_log_prob[index], advantages[index], config.clip_range
-                )
-                value_loss = (self.net.value(obs[index]) - returns[index]).pow(2).mean()
-                entropy = gaussian_entropy(std).mean()
-                loss = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
-                self._clip_and_step(loss)
-                for key, value in zip(
-                    totals, (policy_loss, value_loss, entropy, kl, clipped), strict=True
-                ):
-                    totals[key] += float(value.detach())
-                count += 1
-        return {key: value / count for key, value in totals.items()}
+        return self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+
+    def _minibatch_loss(
+        self, minibatch: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """PPO-clip on the policy, 0.5·MSE on the value, the entropy bonus; ``STAT_NAMES``."""
+        config = self.config
+        obs = minibatch["obs"]
+        mean, std = self.net.policy(obs)
+        log_prob = gaussian_log_prob(minibatch["action"], mean, std)
+        policy_loss, kl, clipped = ppo_clip_loss(
+            log_prob, minibatch["old_log_prob"], minibatch["advantage"], config.clip_range
+        )
+        value_loss = (self.net.value(obs) - minibatch["return"]).pow(2).mean()
+        entropy = gaussian_entropy(std).mean()
+        loss = policy_loss + config.value_coef * value_loss - config.entropy_coef * entropy
+        return loss, torch.stack([policy_loss, value_loss, entropy, kl, clipped]).detach()
 
     def _predict(
         self,

@@ -26,13 +26,15 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm.errors import ConfigError
+from seqpgm.rl.algos._noise import NoiseStream
 from seqpgm.rl.algos._sa_gradients import (
     STAT_NAMES,
     GradientPlan,
     Minibatch,
     loss_and_gradients,
 )
-from seqpgm.rl.algos.base import OnPolicyAlgorithm, OnPolicyConfig
+from seqpgm.rl.algos.base import OnPolicyConfig
+from seqpgm.rl.algos.options import HierarchicalAlgorithm
 from seqpgm.rl.losses import gae, normalize_advantages, ppo_clip_loss
 from seqpgm.rl.nets import (
     SkillActionNet,
@@ -49,9 +51,11 @@ class SkillActionConfig(OnPolicyConfig):
     """SA hyper-parameters: the PPO ones plus the skill architecture (thesis defaults).
 
     The author's code's variants are options: ``skill_entropy_coef = 0.01`` (the thesis states
-    no skill entropy bonus), ``query = "two_token"`` and ``state_dependent_std = True``.
+    no skill entropy bonus), ``query = "two_token"`` and ``state_dependent_std = True``. The
+    hidden layers are ReLU (§3.5); ``activation = "tanh"`` is the other choice.
     """
 
+    activation: str = "relu"  # redefined: keeps its place among OnPolicyConfig's fields
     num_skills: int = 4
     embed_dim: int = 40
     num_heads: int = 1
@@ -117,7 +121,7 @@ def skill_action_advantages(
     return advantages[..., 0], advantages[..., 1], returns[..., 1]
 
 
-class SkillAction(OnPolicyAlgorithm):
+class SkillAction(HierarchicalAlgorithm):
     """Skill-Action: skills as rows of W_S, an attention skill policy, one action decoder.
 
     ``SkillAction("HalfCheetah-v5", seed=0).learn(1_000_000)``; ``predict(obs, state)``
@@ -128,17 +132,23 @@ class SkillAction(OnPolicyAlgorithm):
 
     config_class: ClassVar[type[OnPolicyConfig]] = SkillActionConfig
     algo_name: ClassVar[str] = "sa"
+    option_field: ClassVar[str] = "skill"
     config: SkillActionConfig
     net: SkillActionNet
 
     def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
         super().__init__(env, seed, num_envs, **hparams)
-        self.start_index = self.config.num_skills
-        self._prev_skill = np.full(num_envs, self.start_index, dtype=np.int64)
-        self._skill_t = np.zeros(num_envs, dtype=np.int64)
         # The thesis form's update takes the hand-written gradient of ``_sa_gradients`` (the
         # same loss, several times faster than autograd at minibatch 64); False forces autograd.
         self.analytic_gradients = True
+
+    def _num_options(self) -> int:
+        return self.config.num_skills
+
+    @property
+    def start_index(self) -> int:
+        """Index M of the learned start context: ô_{t−1} at an episode's first step."""
+        return self.options.start_token
 
     def _build(self) -> SkillActionNet:
         c = self.config
@@ -151,6 +161,7 @@ class SkillAction(OnPolicyAlgorithm):
             tuple(c.hidden),
             c.query,
             c.state_dependent_std,
+            c.activation,
         )
 
     def _extra_parameter_groups(self, groups: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -166,31 +177,25 @@ class SkillAction(OnPolicyAlgorithm):
             "action": ((self.action_dim,), np.float32),
         }
 
-    def _on_episode_start(self, env_index: NDArray[np.int64]) -> None:
-        self._prev_skill[env_index] = self.start_index
-        self._skill_t[env_index] = 0
+    def _noise_streams(self) -> dict[str, NoiseStream]:
+        # Gumbel noise per skill: argmax(logits + g) is a draw from softmax(logits) (eq. 2.37);
+        # drawn before the action normals
+        return {
+            "skill": NoiseStream("gumbel", (self.config.num_skills,)),
+            "action": NoiseStream("normal", (self.action_dim,)),
+        }
 
-    def _act(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
-        prev = self._prev_skill
-        gumbel = self._gumbels[self._noise_index]
-        skill, action = self._sampler(obs, prev, gumbel, self._step_noise())
-        fields = {"obs": obs, "prev_skill": prev, "skill": skill, "action": action}
-        if self._logger is not None:  # skills.csv rows, written once per rollout
-            self._skill_log.append((self._episodes_done.copy(), self._skill_t.copy()))
-        self._skill_t += 1
-        self._prev_skill = skill
-        return action, fields
-
-    def _draw_rollout_noise(self, length: int) -> None:
-        # Gumbel noise per skill: argmax(logits + g) is a draw from softmax(logits) (eq. 2.37)
-        uniform = torch.rand(
-            (length, self.num_envs, self.config.num_skills), generator=self.generator
-        )
-        tiny = torch.finfo(uniform.dtype).tiny
-        self._gumbels = (-(-uniform.clamp(min=tiny).log()).log()).numpy()
-        super()._draw_rollout_noise(length)
+    def _start_rollout(self, length: int) -> None:
+        super()._start_rollout(length)
         self._sampler = skill_action_sampler(self.net)  # parameters are fixed for the rollout
-        self._skill_log: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
+
+    def _act(
+        self, obs: NDArray[np.float32], noise: dict[str, NDArray[np.float32]]
+    ) -> tuple[NDArray[np.float32], dict[str, NDArray]]:
+        prev = self.options.previous
+        skill, action = self._sampler(obs, prev, noise["skill"], noise["action"])
+        self._advance_options(skill)
+        return action, {"obs": obs, "prev_skill": prev, "skill": skill, "action": action}
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
         steps_envs = store["skill"].shape
@@ -210,17 +215,10 @@ class SkillAction(OnPolicyAlgorithm):
         }
         for name, value in fields.items():
             store[name] = value.reshape(steps_envs)
-        if self._logger is not None and self._skill_log:
-            episodes = np.stack([e for e, _ in self._skill_log]).reshape(-1)
-            t = np.stack([t for _, t in self._skill_log]).reshape(-1)
-            envs = np.tile(np.arange(self.num_envs), len(self._skill_log))
-            self._logger.skills(
-                envs, episodes, t, store["skill"][: len(self._skill_log)].reshape(-1).numpy()
-            )
 
     def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
         # V[s, ô_t]: the next skill would be drawn given the skill just used
-        return self.net.arrival_value(obs, torch.from_numpy(self._prev_skill[env_index]))
+        return self.net.arrival_value(obs, torch.from_numpy(self.options.previous[env_index]))
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         c = self.config
@@ -242,7 +240,6 @@ class SkillAction(OnPolicyAlgorithm):
             GradientPlan(self.net) if self.analytic_gradients and self.net.is_thesis_form else None
         )
         # one gather per minibatch instead of nine: the fields packed side by side
-        d, a = self.obs_dim, self.action_dim
         floats = torch.cat(
             [
                 flat["obs"],
@@ -261,38 +258,31 @@ class SkillAction(OnPolicyAlgorithm):
             1,
         )
         skills = torch.stack([flat["prev_skill"], flat["skill"]], 1)
-        totals = torch.zeros(len(STAT_NAMES), dtype=torch.float64)
-        count = 0
-        for _ in range(c.epochs):
-            for index in self._minibatches(size):
-                f, k = floats[index], skills[index]
-                minibatch = Minibatch(
-                    obs=f[:, :d],
-                    prev_skill=k[:, 0],
-                    skill=k[:, 1],
-                    action=f[:, d : d + a],
-                    old_skill_log_prob=f[:, d + a],
-                    old_action_log_prob=f[:, d + a + 1],
-                    skill_advantage=f[:, d + a + 2],
-                    action_advantage=f[:, d + a + 3],
-                    action_return=f[:, d + a + 4],
-                )
-                if plan is not None:
-                    _, values = loss_and_gradients(
-                        plan,
-                        minibatch,
-                        c.clip_range,
-                        c.value_coef,
-                        c.entropy_coef,
-                        c.skill_entropy_coef,
-                    )
-                    self._clip_and_step_gradients()
-                else:
-                    loss, values = self._minibatch_loss(minibatch)
-                    self._clip_and_step(loss)
-                totals += values.detach()
-                count += 1
-        stats = dict(zip(STAT_NAMES, (totals / count).tolist(), strict=True))
+        d, a = self.obs_dim, self.action_dim
+
+        def minibatch_loss(
+            packed: dict[str, torch.Tensor],
+        ) -> tuple[torch.Tensor | None, torch.Tensor]:
+            f, k = packed["floats"], packed["skills"]
+            minibatch = Minibatch(
+                obs=f[:, :d],
+                prev_skill=k[:, 0],
+                skill=k[:, 1],
+                action=f[:, d : d + a],
+                old_skill_log_prob=f[:, d + a],
+                old_action_log_prob=f[:, d + a + 1],
+                skill_advantage=f[:, d + a + 2],
+                action_advantage=f[:, d + a + 3],
+                action_return=f[:, d + a + 4],
+            )
+            if plan is None:
+                return self._minibatch_loss(minibatch)
+            _, values = loss_and_gradients(  # writes the gradient: no loss to back-propagate
+                plan, minibatch, c.clip_range, c.value_coef, c.entropy_coef, c.skill_entropy_coef
+            )
+            return None, values
+
+        stats = self._train_epochs({"floats": floats, "skills": skills}, minibatch_loss, STAT_NAMES)
         stats["policy_loss"] = stats["action_policy_loss"]
         return stats
 
@@ -326,32 +316,11 @@ class SkillAction(OnPolicyAlgorithm):
         )
         return loss, stats.detach()
 
-    def _predict(
-        self,
-        obs: torch.Tensor,
-        state: Any,
-        episode_start: NDArray[np.bool_] | None,
-        deterministic: bool,
-    ) -> tuple[torch.Tensor, Any]:
-        batch = obs.shape[0]
-        if state is None:
-            prev = torch.full((batch,), self.start_index, dtype=torch.long)
-        else:
-            prev = torch.as_tensor(np.asarray(state), dtype=torch.long).reshape(batch).clone()
-        if episode_start is not None:
-            prev[torch.as_tensor(np.asarray(episode_start, dtype=bool))] = self.start_index
-        logits = self.net.skill_logits_of(obs, prev)
+    def _predict_options(
+        self, obs: torch.Tensor, previous: torch.Tensor, deterministic: bool
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.net.skill_logits_of(obs, previous)
         skill = logits.argmax(-1) if deterministic else self._categorical_sample(logits)
         mean, std = self.net.action_of(obs, skill)
         action = mean if deterministic else self._normal_sample(mean, std)
-        return action, skill.numpy()
-
-    def _extra_state(self) -> dict[str, Any]:
-        return {
-            "prev_skill": torch.from_numpy(self._prev_skill.copy()),
-            "skill_t": torch.from_numpy(self._skill_t.copy()),
-        }
-
-    def _load_extra_state(self, state: dict[str, Any]) -> None:
-        self._prev_skill = state["prev_skill"].numpy().astype(np.int64)
-        self._skill_t = state["skill_t"].numpy().copy()
+        return skill, action
