@@ -35,12 +35,13 @@ bench: install
 
 # Mutation testing of the files listed in pyproject.toml [tool.mutmut] (long; not part of CI).
 # Whole files, except base.py and sa.py, of which the return and advantage code: the rollout
-# loop with its bootstraps, the two advantage streams and the values they are built from.
+# loop with its bootstraps, the two advantage streams and the values they are built from;
+# options.py is the per-env option state (reset at episode start, checkpoint, predict).
 # Prints the kill rate per file; docs/testing.md says how to read it.
 MUTANTS := 'seqpgm.rl.losses.*' 'seqpgm.rl.normalize.*' \
 	'seqpgm.rl.algos.base.xǁOnPolicyAlgorithmǁ_collect__mutmut_*' \
 	'seqpgm.rl.algos.sa.x_skill_action_advantages__mutmut_*' \
-	'seqpgm.rl.algos.sa.xǁSkillActionǁ_complete_rollout__mutmut_*' \
+	'seqpgm.rl.algos.sa.xǁSkillActionǁ_complete_rollout__mutmut_*' 'seqpgm.rl.algos.options.*' \
 	'seqpgm.mrf.envelope.*' 'seqpgm.market.metrics.*' 'seqpgm.market.data.samples.*'
 mutation: install
 	$(PY) -m pip install --quiet 'mutmut==3.8.1'

@@ -69,3 +69,44 @@ def test_format_1_checkpoints_are_a_clean_data_error(tmp_path):
     torch.save({**state, "format": 1}, tmp_path / "old.pt")
     with pytest.raises(DataError, match="format 1; this version of seqpgm reads format 2"):
         PPO.load(tmp_path / "old.pt")
+
+
+def test_the_number_of_options_is_kept_beside_the_start_token():
+    state = OptionState(2, num_options=4, start_token=7)
+    assert state.num_options == 4 and state.start_token == 7
+
+
+def test_a_state_whose_step_counts_do_not_fit_is_refused():
+    state = OptionState(2, num_options=4).state_dict()
+    state["steps"] = torch.zeros(3, dtype=torch.int64)  # previous options fit, steps do not
+    with pytest.raises(ValueError, match="envs"):
+        OptionState(2, num_options=4).load_state_dict(state)
+
+
+def test_predict_accepts_int32_states_and_0_1_episode_starts():
+    """A state from another array library and episode starts as 0/1 integers (as vector envs
+    report them): the starts are a mask, not row numbers."""
+    state = OptionState(1, num_options=4, start_token=9)
+    previous = state.for_predict(np.array([1, 2, 3], dtype=np.int32), [0, 1, 0], 3)
+    assert previous.tolist() == [1, 9, 3] and previous.dtype == torch.long
+    assert state.for_predict(None, None, 2).dtype == torch.long
+
+
+class _ProbeOptions(SkillAction):
+    """The hooks of HierarchicalAlgorithm reach its OptionState (SA's own values coincide:
+    M options and start token M)."""
+
+    def _num_options(self):
+        return 3
+
+    def _start_token(self):
+        return 9
+
+
+def test_the_hooks_define_the_option_state():
+    agent = _ProbeOptions(CHAIN, seed=0)
+    try:
+        assert agent.options.num_options == 3 and agent.options.start_token == 9
+        assert agent.options.previous.tolist() == [9]
+    finally:
+        agent.close()
