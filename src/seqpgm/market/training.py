@@ -746,6 +746,7 @@ def _fit(
     echo: Echo,
 ) -> None:
     """Train epochs ``state.epoch + 1 …`` and checkpoint after each; stop cleanly on a signal."""
+    fitting = _Fitting(model, optimizer, state, dataset, config, run)
     windows = _Windows(dataset, dataset.labels(config.labels))
     train_idx = torch.from_numpy(dataset.indices("train"))
     n_batches = _n_batches(train_idx.numel(), config.batch_size)
@@ -761,30 +762,35 @@ def _fit(
                 if stopped.partial is not None:
                     seconds = time.perf_counter() - began
                     stopped.partial.update(seconds=seconds, n_batches=n_batches)
-                _interrupted(model, optimizer, state, dataset, config, run, stopped)
-            _end_epoch(
-                model, optimizer, state, dataset, config, run, echo, epoch, loss, accuracy, began
-            )
+                _interrupted(fitting, stopped)
+            _end_epoch(fitting, echo, epoch, loss, accuracy, began)
         if stop.signal_number is not None:
-            _interrupted(
-                model, optimizer, state, dataset, config, run, _StopError(None, stop.signal_number)
-            )
+            _interrupted(fitting, _StopError(None, stop.signal_number))
+
+
+@dataclass
+class _Fitting:
+    """What the epochs of one training run share; :meth:`save` writes its checkpoint."""
+
+    model: nn.Module
+    optimizer: torch.optim.Optimizer
+    state: _State
+    dataset: MarketDataset
+    config: TrainConfig
+    run: Path
+
+    def save(self) -> Path:
+        path = self.run / "checkpoint.pt"
+        state = _checkpoint(self.model, self.optimizer, self.state, self.dataset.scaler)
+        _save_checkpoint(path, state)
+        return path
 
 
 def _end_epoch(
-    model: nn.Module,
-    optimizer: torch.optim.Optimizer,
-    state: _State,
-    dataset: MarketDataset,
-    config: TrainConfig,
-    run: Path,
-    echo: Echo,
-    epoch: int,
-    loss: float,
-    accuracy: float,
-    began: float,
+    fitting: _Fitting, echo: Echo, epoch: int, loss: float, accuracy: float, began: float
 ) -> None:
     """Validate, report, checkpoint and write the curves after an epoch."""
+    model, state, dataset, config = fitting.model, fitting.state, fitting.dataset, fitting.config
     seconds = time.perf_counter() - began
     n_train = int(dataset.counts()["train"])
     row = {
@@ -806,22 +812,15 @@ def _end_epoch(
     echo(f"{line} | {seconds:.1f} s ({row['samples_per_second']:,.0f} samples/s)")
     state.epoch = epoch + 1
     state.history.append(row)
-    _save_checkpoint(run / "checkpoint.pt", _checkpoint(model, optimizer, state, dataset.scaler))
-    _write_curves(run / "curves.csv", state.history)
+    fitting.save()
+    _write_curves(fitting.run / "curves.csv", state.history)
 
 
-def _interrupted(
-    model: nn.Module,
-    optimizer: torch.optim.Optimizer,
-    state: _State,
-    dataset: MarketDataset,
-    config: TrainConfig,
-    run: Path,
-    stopped: _StopError,
-) -> None:
+def _interrupted(fitting: _Fitting, stopped: _StopError) -> None:
     """Save where training stopped and raise :class:`InterruptedRunError`."""
+    state = fitting.state
     state.partial = stopped.partial
-    _save_checkpoint(run / "checkpoint.pt", _checkpoint(model, optimizer, state, dataset.scaler))
+    saved = fitting.save()
     if stopped.partial is not None:
         where = (
             f"epoch {state.epoch + 1}, batch {stopped.partial['batch']}/"
@@ -831,8 +830,8 @@ def _interrupted(
         where = f"the end of epoch {state.epoch}" if state.epoch else "the start of epoch 1"
     name = signal.Signals(stopped.signal_number).name
     raise InterruptedRunError(
-        f"interrupted ({name}) at {where}; saved {run / 'checkpoint.pt'} — resume with: "
-        f"{resume_command(config, run)}",
+        f"interrupted ({name}) at {where}; saved {saved} — resume with: "
+        f"{resume_command(fitting.config, fitting.run)}",
         stopped.signal_number,
     )
 
