@@ -3,28 +3,36 @@ import pytest
 import torch
 
 from seqpgm.errors import ConfigError, DataError, InputError
-from seqpgm.rl.algos import PPO, SkillAction
+from seqpgm.rl.algos import AHP, DAC, PPO, PPOC, OptionCritic, SkillAction
 
 ENV = "InvertedPendulum-v5"
 SMALL = {"rollout_length": 128, "epochs": 2, "minibatch_size": 32}
+# Option-Critic's iteration (its logged update) is 32 A2C rollouts of 4 steps: 128 steps too
+SMALL_OC = {"rollout_length": 4, "iteration_rollouts": 32}
+ALL = [PPO, SkillAction, OptionCritic, PPOC, AHP, DAC]
 
 
-@pytest.fixture(params=[PPO, SkillAction], ids=["ppo", "sa"])
+def small(algo_cls):
+    """Settings for quick runs whose iterations are 128 steps."""
+    return SMALL_OC if algo_cls is OptionCritic else SMALL
+
+
+@pytest.fixture(params=ALL, ids=[cls.algo_name for cls in ALL])
 def algo(request):
     return request.param
 
 
 def test_learn_counts_steps_exactly(algo):
-    agent = algo(ENV, seed=0, **SMALL).learn(300)
+    agent = algo(ENV, seed=0, **small(algo)).learn(300)
     assert agent.num_timesteps == 300
     assert agent.num_updates == 3  # 128 + 128 + 44
     agent.close()
 
 
 def test_same_seed_same_parameters(algo):
-    first = algo(ENV, seed=3, **SMALL).learn(256)
-    second = algo(ENV, seed=3, **SMALL).learn(256)
-    other = algo(ENV, seed=4, **SMALL).learn(256)
+    first = algo(ENV, seed=3, **small(algo)).learn(256)
+    second = algo(ENV, seed=3, **small(algo)).learn(256)
+    other = algo(ENV, seed=4, **small(algo)).learn(256)
     for key, value in first.net.state_dict().items():
         assert torch.equal(value, second.net.state_dict()[key])
     assert any(
@@ -33,7 +41,7 @@ def test_same_seed_same_parameters(algo):
 
 
 def test_save_load_round_trip(algo, tmp_path):
-    agent = algo(ENV, seed=0, **SMALL).learn(256)
+    agent = algo(ENV, seed=0, **small(algo)).learn(256)
     path = agent.save(tmp_path / "agent.pt")
     state = torch.load(path, weights_only=True)
     assert set(state["model"]) == set(agent.net.state_dict())
@@ -158,7 +166,7 @@ def _same(a, b):
 
 def test_learn_trains_again_and_resets_the_counter(algo):
     """As Stable-Baselines3: each learn(n) takes n steps; the counter restarts by default."""
-    agent = algo(ENV, seed=0, **SMALL).learn(256)
+    agent = algo(ENV, seed=0, **small(algo)).learn(256)
     first = _parameters(agent)
     agent.learn(256)
     assert agent.num_timesteps == 256 and agent.num_updates == 4
@@ -169,9 +177,9 @@ def test_learn_trains_again_and_resets_the_counter(algo):
 
 
 def test_learn_without_reset_continues_bit_identically(algo):
-    split = algo(ENV, seed=1, **SMALL).learn(256)
+    split = algo(ENV, seed=1, **small(algo)).learn(256)
     split.learn(128, reset_num_timesteps=False)
-    whole = algo(ENV, seed=1, **SMALL).learn(384)
+    whole = algo(ENV, seed=1, **small(algo)).learn(384)
     assert split.num_timesteps == whole.num_timesteps == 384
     assert _same(_parameters(split), _parameters(whole))
     assert torch.equal(split.generator.get_state(), whole.generator.get_state())
@@ -181,8 +189,8 @@ def test_learn_without_reset_continues_bit_identically(algo):
 
 
 def test_predict_does_not_touch_the_training_stream(algo):
-    quiet = algo(ENV, seed=2, **SMALL).learn(128)
-    busy = algo(ENV, seed=2, **SMALL).learn(128)
+    quiet = algo(ENV, seed=2, **small(algo)).learn(128)
+    busy = algo(ENV, seed=2, **small(algo)).learn(128)
     obs = np.zeros((5, busy.obs_dim))
     samples = [busy.predict(obs)[0] for _ in range(3)]
     assert not np.array_equal(samples[0], samples[1])  # they are samples
@@ -191,7 +199,7 @@ def test_predict_does_not_touch_the_training_stream(algo):
     assert _same(_parameters(quiet), _parameters(busy))
     assert torch.equal(quiet.generator.get_state(), busy.generator.get_state())
     # predict's own generator is seeded: the same agent state gives the same samples
-    again = algo(ENV, seed=2, **SMALL).learn(128)
+    again = algo(ENV, seed=2, **small(algo)).learn(128)
     assert again.predict_generator.initial_seed() == 2 + 2**32
     np.testing.assert_array_equal(again.predict(obs)[0], samples[0])
     for agent in (quiet, busy, again):
@@ -322,7 +330,7 @@ def test_tasks_without_exact_state_save_load_and_resume_with_fresh_episodes(env_
 
 
 def test_exact_state_tasks_resume_bit_identically(algo, tmp_path):
-    agent = algo(ENV, seed=4, **SMALL).learn(200)
+    agent = algo(ENV, seed=4, **small(algo)).learn(200)
     assert agent.exact_env_state and agent.env_state_note is None
     loaded = algo.load(agent.save(tmp_path / "agent.pt"))
     for a in (agent, loaded):

@@ -13,6 +13,10 @@ __all__ = ["ALGORITHM_PATHS", "resolve_algorithm"]
 ALGORITHM_PATHS: dict[str, str] = {
     "ppo": "seqpgm.rl.algos.ppo:PPO",
     "sa": "seqpgm.rl.algos.sa:SkillAction",
+    "oc": "seqpgm.rl.algos.oc:OptionCritic",
+    "ppoc": "seqpgm.rl.algos.ppoc:PPOC",
+    "ahp": "seqpgm.rl.algos.ahp:AHP",
+    "dac": "seqpgm.rl.algos.dac:DAC",
 }
 """Every algorithm of :mod:`seqpgm.rl` by its ``--algo`` name."""
 

@@ -127,7 +127,14 @@ class RolloutLogger(Protocol):
 
     def update(self, step: int, stats: dict[str, float]) -> None: ...
 
-    def skills(self, env_index: NDArray, episode: NDArray, t: NDArray, skill: NDArray) -> None: ...
+    def skills(
+        self,
+        env_index: NDArray,
+        episode: NDArray,
+        t: NDArray,
+        skill: NDArray,
+        termination: NDArray | None = None,
+    ) -> None: ...
 
 
 Callback = Callable[["OnPolicyAlgorithm", dict[str, float]], bool | None]
@@ -368,24 +375,30 @@ class OnPolicyAlgorithm:
         self._logger = logger
         while self.num_timesteps < target:
             remaining = -(-(target - self.num_timesteps) // self.num_envs)
-            started = time.perf_counter()
-            batch = self._collect(min(self.config.rollout_length, remaining), logger)
-            collected = time.perf_counter()
-            stats = self._update(batch)
+            stats = self._iterate(remaining, logger)
             self.num_updates += 1
-            elapsed = time.perf_counter() - started
-            steps = batch["reward"].numel()
-            stats.update(
-                rollout_steps=steps,
-                steps_per_second=steps / elapsed,
-                rollout_seconds=collected - started,
-                update_seconds=time.perf_counter() - collected,
-            )
             if logger is not None:
                 logger.update(self.num_timesteps, stats)
             if callback is not None and callback(self, stats) is False:
                 break
         return self
+
+    def _iterate(self, remaining: int, logger: RolloutLogger | None) -> dict[str, float]:
+        """One iteration of :meth:`learn` (one logged "update"): collect a rollout of at most
+        ``remaining`` steps per env and update once; the statistics with the step count and
+        timings. Option-Critic overrides it to run many short A2C rollouts per iteration."""
+        started = time.perf_counter()
+        batch = self._collect(min(self.config.rollout_length, remaining), logger)
+        collected = time.perf_counter()
+        stats = self._update(batch)
+        steps = batch["reward"].numel()
+        stats.update(
+            rollout_steps=steps,
+            steps_per_second=steps / (time.perf_counter() - started),
+            rollout_seconds=collected - started,
+            update_seconds=time.perf_counter() - collected,
+        )
+        return stats
 
     def _start_episodes(self) -> None:
         """Reset every env (seeded with ``_reset_seed`` if one is pending) and the episode

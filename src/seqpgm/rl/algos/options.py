@@ -101,6 +101,10 @@ class HierarchicalAlgorithm(OnPolicyAlgorithm):
 
     option_field: ClassVar[str] = "option"
     """The rollout field holding o_t (logged to skills.csv)."""
+    termination_field: ClassVar[str | None] = None
+    """The rollout field holding whether o_t was chosen anew at t (1 at an episode's start),
+    logged as skills.csv's ``termination`` column; None for agents without terminations (SA
+    chooses a skill at every step)."""
 
     def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
         super().__init__(env, seed, num_envs, **hparams)
@@ -142,7 +146,11 @@ class HierarchicalAlgorithm(OnPolicyAlgorithm):
             t = np.stack([t for _, t in log]).reshape(-1)
             envs = np.tile(np.arange(self.num_envs), len(log))
             chosen = store[self.option_field][: len(log)].reshape(-1).numpy()
-            self._logger.skills(envs, episodes, t, chosen)
+            if self.termination_field is None:  # loggers written for SA take four columns
+                self._logger.skills(envs, episodes, t, chosen)
+            else:
+                ended = store[self.termination_field][: len(log)].reshape(-1).numpy()
+                self._logger.skills(envs, episodes, t, chosen, ended)
         return store
 
     def _predict(

@@ -1,0 +1,118 @@
+"""AHP+PPO: the option hierarchy as one augmented policy over (b, o, a), trained with PPO
+(Levy & Shimkin 2011's augmented hierarchical policy, as DAC's repository ran it;
+REFERENCE.md, "Baselines").
+
+Per step, b ~ Bernoulli(β(s, o⁻)) (b = 1 at an episode's start); where b = 1, o ~ π_O(· | s)
+(it may equal o⁻), else o = o⁻; a ~ π(· | s, o). The critic is U_O(s, o⁻), with one more output,
+U_O(s, start), for an episode's first step. Advantages are GAE on U_O:
+δ_t = r_t + γ U_O(s_{t+1}, o_t) − U_O(s_t, o_{t−1}), normalised per update; one PPO-clip on the
+joint probability p(b | s, o⁻)·p(o | s, b)·π(a | s, o) (:func:`~seqpgm.rl.option_losses.
+ahp_log_prob`) plus 0.5·(U_O(s_t, o_{t−1}) − return)², 10 epochs, no entropy bonus.
+
+Upstream departures not copied: p(b) is left out where b was forced (an episode's start), and
+the update uses β(s, o⁻) as the rollout did (the upstream update used β(s, o)).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from seqpgm.rl.algos._option_baseline import OptionBaseline
+from seqpgm.rl.losses import gae, normalize_advantages, ppo_clip_loss
+from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
+from seqpgm.rl.option_losses import ahp_log_prob
+from seqpgm.rl.option_nets import OptionOutputs
+
+__all__ = ["AHP"]
+
+STAT_NAMES = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+
+
+class AHP(OptionBaseline):
+    """``AHP("Hopper-v5", seed=0).learn(1_000_000)``; 4 options, 64-64 tanh bodies."""
+
+    algo_name: ClassVar[str] = "ahp"
+
+    def _value_outputs(self) -> int:
+        return self.config.num_options + 1  # U_O(s, o⁻) for o⁻ = 0 … M − 1, and the start
+
+    def _joint_log_prob(
+        self,
+        out: OptionOutputs,
+        prev: torch.Tensor,
+        option: torch.Tensor,
+        termination: torch.Tensor,
+        action: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """log p(b, o, a | s, o⁻) and the std of each row's option."""
+        rows = torch.arange(option.numel())
+        at_start = prev == self.options.start_token
+        beta = out.beta[rows, prev.clamp(max=self.config.num_options - 1)]
+        std = out.std[option]
+        action_log_prob = gaussian_log_prob(action, out.mean[rows, option], std)
+        log_probs = out.option_logits.log_softmax(-1)
+        joint = ahp_log_prob(beta, log_probs, option, termination, at_start, action_log_prob)
+        return joint, std
+
+    def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
+        shape = store["option"].shape
+        out = self.net(store["obs"].reshape(-1, self.obs_dim))
+        prev = store["prev_option"].reshape(-1)
+        joint, _ = self._joint_log_prob(
+            out,
+            prev,
+            store["option"].reshape(-1),
+            store["termination"].reshape(-1),
+            store["action"].reshape(-1, self.action_dim),
+        )
+        store["log_prob"] = joint.reshape(shape)
+        store["value"] = out.values[torch.arange(prev.numel()), prev].reshape(shape)
+
+    def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
+        previous = torch.from_numpy(self.options.previous[env_index])
+        return self.net(obs).values[torch.arange(previous.numel()), previous]
+
+    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        c = self.config
+        advantages, returns = gae(
+            batch["reward"],
+            batch["value"],
+            batch["done"],
+            batch["last_value"],
+            c.gamma,
+            c.gae_lambda,
+        )
+        size = advantages.numel()
+        flat = {
+            "obs": batch["obs"].reshape(size, -1),
+            "action": batch["action"].reshape(size, -1),
+            "option": batch["option"].reshape(size),
+            "prev_option": batch["prev_option"].reshape(size),
+            "termination": batch["termination"].reshape(size),
+            "old_log_prob": batch["log_prob"].reshape(size),
+            "advantage": normalize_advantages(advantages.reshape(size)),
+            "return": returns.reshape(size),
+        }
+        return self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+
+    def _minibatch_loss(
+        self, minibatch: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        c = self.config
+        out = self.net(minibatch["obs"])
+        prev = minibatch["prev_option"]
+        joint, std = self._joint_log_prob(
+            out, prev, minibatch["option"], minibatch["termination"], minibatch["action"]
+        )
+        policy_loss, kl, clipped = ppo_clip_loss(
+            joint, minibatch["old_log_prob"], minibatch["advantage"], c.clip_range
+        )
+        value = out.values[torch.arange(prev.numel()), prev]
+        value_loss = (value - minibatch["return"]).pow(2).mean()
+        entropy = gaussian_entropy(std).mean()
+        loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+        return loss, torch.stack([policy_loss, value_loss, entropy, kl, clipped]).detach()
