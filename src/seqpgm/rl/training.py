@@ -8,7 +8,9 @@ A run directory holds
 * ``progress.csv`` — one row per finished episode (``kind = episode``) and per update
   (``kind = update``) with the global step, the ``task`` (environment id), returns, lengths,
   losses, steps per second and skill entropy;
-* ``skills.csv`` — (env, episode, t, skill) for every SA step, for the interpretation tools;
+* ``skills.csv`` — (env, episode, t, skill) for every step of a hierarchical agent (SA and
+  the option baselines, which add ``termination``: 1 where the option was chosen anew), for
+  the interpretation tools (PPO's holds the header only);
 * ``tb/`` — TensorBoard events;
 * ``checkpoint.pt`` — the latest full state, rewritten atomically every ``checkpoint_every``
   updates, on SIGINT / SIGTERM and at the end, from which ``--resume`` continues;
@@ -93,7 +95,13 @@ class RunLogger:
     """Writes progress.csv, skills.csv and TensorBoard events; shows a progress bar."""
 
     def __init__(
-        self, run_dir: Path, task: str, total_steps: int, start_step: int, progress: bool
+        self,
+        run_dir: Path,
+        task: str,
+        total_steps: int,
+        start_step: int,
+        progress: bool,
+        skill_columns: list[str] | None = None,
     ) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
@@ -104,7 +112,7 @@ class RunLogger:
         if self.progress_file.tell() == 0:
             self.progress.writerow(PROGRESS_COLUMNS)
         if self.skills_file.tell() == 0:
-            self.skills_file.write(",".join(SKILL_COLUMNS) + "\n")
+            self.skills_file.write(",".join(skill_columns or SKILL_COLUMNS) + "\n")
         # purge_step drops events a killed run wrote after its last checkpoint
         self.tensorboard = SummaryWriter(str(run_dir / "tb"), purge_step=start_step or None)
         self.bar = None
@@ -152,9 +160,19 @@ class RunLogger:
             self.bar.set_postfix(postfix)
         self._last_step = step
 
-    def skills(self, env_index: NDArray, episode: NDArray, t: NDArray, skill: NDArray) -> None:
+    def skills(
+        self,
+        env_index: NDArray,
+        episode: NDArray,
+        t: NDArray,
+        skill: NDArray,
+        termination: NDArray | None = None,
+    ) -> None:
+        columns = [env_index, episode, t, skill]
+        if termination is not None:
+            columns.append(termination)
         buffer = io.StringIO()
-        np.savetxt(buffer, np.column_stack([env_index, episode, t, skill]), fmt="%d", delimiter=",")
+        np.savetxt(buffer, np.column_stack(columns), fmt="%d", delimiter=",")
         self.skills_file.write(buffer.getvalue())
 
     def flush(self) -> dict[str, int]:
@@ -472,7 +490,9 @@ def _run(
 ) -> int | None:
     """Train to ``spec.steps`` with checkpoints; the step where a stop request ended it, or
     None when it ran to the end (``final.pt`` written)."""
-    logger = RunLogger(out, spec.env, spec.steps, agent.num_timesteps, progress)
+    terminations = getattr(agent, "termination_field", None) is not None
+    columns = SKILL_COLUMNS + (["termination"] if terminations else [])
+    logger = RunLogger(out, spec.env, spec.steps, agent.num_timesteps, progress, columns)
     (out / "checkpoints").mkdir(exist_ok=True)
 
     def save(name: str) -> dict[str, Any]:
@@ -542,20 +562,53 @@ def evaluate(
     dict
         ``mean``, ``std``, ``returns`` and ``lengths``.
     """
-    from seqpgm.rl.algos.base import OnPolicyAlgorithm
-    from seqpgm.rl.envs import make_env
-
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise InputError(f"episodes must be a positive integer, got {episodes!r}")
+    _check_episodes(episodes)
     directory = Path(run)
     if not directory.is_dir():
         raise InputError(f"--run {directory} is not a run directory")
-    path = directory / "final.pt"
-    if not path.exists():
-        path = directory / "checkpoint.pt"
-    if not path.exists():
-        raise DataError(f"{directory} holds no final.pt or checkpoint.pt to evaluate")
-    agent = OnPolicyAlgorithm.load(path)
+    returns, lengths, _ = _run_episodes(
+        _latest_agent_file(directory), episodes, deterministic, seed_offset
+    )
+    return {
+        "mean": float(np.mean(returns)),
+        "std": float(np.std(returns)),
+        "returns": returns,
+        "lengths": lengths,
+    }
+
+
+def _check_episodes(episodes: int) -> None:
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise InputError(f"episodes must be a positive integer, got {episodes!r}")
+
+
+def _latest_agent_file(directory: Path) -> Path:
+    """The run's finished agent (final.pt), else its latest checkpoint (checkpoint.pt)."""
+    for name in ("final.pt", "checkpoint.pt"):
+        if (directory / name).exists():
+            return directory / name
+    raise DataError(f"{directory} holds no final.pt or checkpoint.pt to evaluate")
+
+
+def _run_episodes(
+    agent_file: Path,
+    episodes: int,
+    deterministic: bool,
+    seed_offset: int,
+    before_step: Callable[[Any], None] | None = None,
+) -> tuple[list[float], list[int], int]:
+    """The evaluation loop of :func:`evaluate`, shared with the analysis tools.
+
+    Loads the agent in ``agent_file``, seeds a fresh single (synchronous) env and the agent's
+    ``predict_generator`` with its seed + ``seed_offset``, and runs ``episodes`` episodes.
+    ``before_step(env)`` sees the vector env before every step (its state is the one the
+    agent acts on). Returns the episode returns, their lengths and the agent's step count.
+    """
+    from seqpgm.rl.algos.base import OnPolicyAlgorithm
+    from seqpgm.rl.envs import make_env
+
+    _check_episodes(episodes)
+    agent = OnPolicyAlgorithm.load(agent_file)
     agent.predict_generator.manual_seed(agent.seed + seed_offset)
     env = make_env(agent.env_id, agent.seed + seed_offset, 1)
     returns, lengths = [], []
@@ -565,6 +618,8 @@ def evaluate(
         total, length = 0.0, 0
         while len(returns) < episodes:
             action, state = agent.predict(obs, state, deterministic=deterministic)
+            if before_step is not None:
+                before_step(env)
             obs, reward, terminated, truncated, _ = env.step(action)
             total += float(reward[0])
             length += 1
@@ -575,9 +630,4 @@ def evaluate(
     finally:
         env.close()
         agent.close()
-    return {
-        "mean": float(np.mean(returns)),
-        "std": float(np.std(returns)),
-        "returns": returns,
-        "lengths": lengths,
-    }
+    return returns, lengths, agent.num_timesteps
