@@ -19,6 +19,8 @@ COMMANDS = [
     ["rl"],
     ["rl", "train"],
     ["rl", "eval"],
+    ["rl", "plot"],
+    ["rl", "table"],
     ["market"],
     ["market", "validate"],
     ["market", "train"],

@@ -14,8 +14,12 @@ make_env
 train, evaluate
     One run with its directory (logs, checkpoints, resume, Ctrl-C), and the evaluation of a
     run.
+read_runs, learning_curves, plot_learning_curves, final_returns, results_table, upside_down_share
+    Analysis of run directories (:mod:`seqpgm.rl.analysis`): the runs' settings, the thesis'
+    learning curves and figure, final returns at a step and tables 3.1-3.2, and the share of
+    evaluation steps a HalfCheetah agent spends upside down. They return pandas DataFrames.
 
-torch and gymnasium are imported when one of these is first used.
+torch, gymnasium and pandas are imported when one of these is first used.
 """
 
 from __future__ import annotations
@@ -26,6 +30,14 @@ from seqpgm._util.lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from seqpgm.rl.algos import PPO, OnPolicyConfig, SkillAction, SkillActionConfig
+    from seqpgm.rl.analysis import (
+        final_returns,
+        learning_curves,
+        plot_learning_curves,
+        read_runs,
+        results_table,
+        upside_down_share,
+    )
     from seqpgm.rl.envs import make_env
     from seqpgm.rl.training import evaluate, train
 
@@ -35,8 +47,14 @@ __all__ = [
     "SkillAction",
     "SkillActionConfig",
     "evaluate",
+    "final_returns",
+    "learning_curves",
     "make_env",
+    "plot_learning_curves",
+    "read_runs",
+    "results_table",
     "train",
+    "upside_down_share",
 ]
 
 __getattr__, __dir__ = lazy_attributes(
@@ -49,5 +67,11 @@ __getattr__, __dir__ = lazy_attributes(
         "make_env": "seqpgm.rl.envs",
         "evaluate": "seqpgm.rl.training",
         "train": "seqpgm.rl.training",
+        "read_runs": "seqpgm.rl.analysis",
+        "learning_curves": "seqpgm.rl.analysis",
+        "plot_learning_curves": "seqpgm.rl.analysis",
+        "final_returns": "seqpgm.rl.analysis",
+        "results_table": "seqpgm.rl.analysis",
+        "upside_down_share": "seqpgm.rl.analysis",
     },
 )

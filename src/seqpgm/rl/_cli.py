@@ -12,7 +12,8 @@ from seqpgm.rl._registry import ALGORITHM_PATHS
 
 app = typer.Typer(
     rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
-    help="Skill-Action and PPO on gymnasium and DeepMind Control tasks: train and evaluate.",
+    help="Skill-Action and its baselines on gymnasium and DeepMind Control tasks: train, "
+    "evaluate, and plot and tabulate runs.",
     no_args_is_help=True,
 )
 
@@ -112,3 +113,139 @@ def eval_command(
         f"return over {episodes} episodes: {result['mean']:.2f} ± {result['std']:.2f} "
         f"(mean length {sum(result['lengths']) / len(result['lengths']):.1f})"
     )
+
+
+class Band(StrEnum):
+    """What a learning curve's band spans."""
+
+    std = "std"
+    sem = "sem"
+
+
+class TableFormat(StrEnum):
+    """How ``rl table`` writes the table."""
+
+    markdown = "markdown"
+    csv = "csv"
+    latex = "latex"
+
+
+RunDirs = Annotated[
+    list[Path],
+    typer.Argument(
+        help="Run directories written by `seqpgm rl train`; grouped by the env and algo in "
+        "their config.json (never by directory names).",
+        metavar="RUN_DIR",
+        show_default=False,
+    ),
+]
+LabelBy = Annotated[
+    list[str] | None,
+    typer.Option(
+        help="A hyper-parameter that splits an algorithm's runs into variants, e.g. "
+        "skill_entropy_coef (repeatable).",
+        show_default=False,
+    ),
+]
+
+
+@app.command("plot")
+def plot_command(
+    run_dirs: RunDirs,
+    out: Annotated[Path, typer.Option(help="The PNG to write.")],
+    window: Annotated[int, typer.Option(help="Episodes in each run's rolling mean.")] = 20,
+    band: Annotated[
+        Band, typer.Option(help="Band: ± std over runs, or ± standard error of the mean.")
+    ] = Band.std,
+    points: Annotated[int, typer.Option(help="Steps in each environment's grid.")] = 200,
+    csv: Annotated[
+        Path | None, typer.Option(help="Also write the curves (mean, std, sem, n) as CSV.")
+    ] = None,
+    label_by: LabelBy = None,
+    title: Annotated[str | None, typer.Option(help="A title above the panels.")] = None,
+) -> None:
+    """Learning curves (thesis figure 3.1): training returns, rolling mean per run, mean and band
+    over runs; one panel per environment, one colour per algorithm."""
+    from seqpgm.rl.analysis import learning_curves, plot_learning_curves
+    from seqpgm.rl.analysis._runs import group_notes, load_runs
+
+    label_by = label_by or []
+    runs = load_runs(run_dirs, label_by)
+    if csv is not None:
+        _check_output_file(csv, "--csv")
+    curves = learning_curves(run_dirs, window, band.value, points, label_by)
+    plot_learning_curves(curves, out, title=title, band=band.value)
+    for note in group_notes(runs):
+        typer.echo(f"seqpgm: {note}", err=True)
+    written = str(out)
+    if csv is not None:
+        from seqpgm._util.io import atomic_write
+
+        atomic_write(csv, lambda tmp: curves.to_csv(tmp, index=False))
+        written += f" and {csv}"
+    groups = curves[["env", "label"]].drop_duplicates()
+    typer.echo(
+        f"wrote {written}: {len(runs)} runs, {groups['env'].nunique()} environment(s), "
+        f"{len(groups)} curve(s)"
+    )
+
+
+@app.command("table")
+def table_command(
+    run_dirs: RunDirs,
+    at: Annotated[int, typer.Option(help="The step of the final return (thesis: 1000000).")],
+    fmt: Annotated[
+        TableFormat, typer.Option("--format", help="markdown, csv or latex.")
+    ] = TableFormat.markdown,
+    out: Annotated[
+        Path | None, typer.Option(help="Write the table here instead of printing it.")
+    ] = None,
+    upside_down: Annotated[
+        bool,
+        typer.Option(
+            help="For HalfCheetah runs, evaluate the agent at --at and flag runs that spend "
+            "more than half of it upside down (other envs are skipped)."
+        ),
+    ] = True,
+    upside_down_episodes: Annotated[
+        int, typer.Option(help="Evaluation episodes of the upside-down check.")
+    ] = 3,
+    label_by: LabelBy = None,
+) -> None:
+    """Tables 3.1/3.2: mean ± std (n) of the final return at --at (the mean of each run's last
+    20 training episodes), algorithms × environments, best in bold; runs that have not
+    reached --at are listed below."""
+    from seqpgm.rl.analysis import final_returns, results_table
+    from seqpgm.rl.analysis._runs import group_notes, load_runs
+
+    label_by = label_by or []
+    runs = load_runs(run_dirs, label_by)
+    if out is not None:
+        _check_output_file(out, "--out")
+    final = final_returns(
+        run_dirs,
+        at,
+        upside_down=upside_down,
+        upside_down_episodes=upside_down_episodes,
+        label_by=label_by,
+    )
+    text = results_table(final, fmt.value)
+    for note in group_notes(runs):
+        typer.echo(f"seqpgm: {note}", err=True)
+    if out is None:
+        typer.echo(text, nl=False)
+        return
+    from seqpgm._util.io import atomic_write
+
+    atomic_write(out, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+    typer.echo(f"wrote {out}: {len(final)} runs, {int((~final['reached']).sum())} not at step {at}")
+
+
+def _check_output_file(path: Path, option: str) -> None:
+    """Refuse an output path that cannot be written before any work is done."""
+    from seqpgm.errors import InputError
+
+    if path.is_dir():
+        raise InputError(f"{option} {path} is a directory; give a file name")
+    if not path.parent.is_dir():
+        raise InputError(f"{option} {path}: the directory {path.parent} does not exist")

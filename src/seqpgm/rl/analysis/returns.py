@@ -1,0 +1,102 @@
+"""The final return of each run at a step (thesis §3.1: the mean of the last 20 training
+episodes), with the HalfCheetah upside-down check beside it."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from seqpgm.errors import InputError
+from seqpgm.rl.analysis._runs import Run, load_runs
+from seqpgm.rl.analysis.upside_down import is_half_cheetah, upside_down_share
+
+__all__ = ["final_returns"]
+
+
+def final_returns(
+    run_dirs: Iterable[str | os.PathLike[str]],
+    at: int,
+    window: int = 20,
+    upside_down: bool = True,
+    upside_down_episodes: int = 3,
+    label_by: Sequence[str] = (),
+) -> pd.DataFrame:
+    """The final return of every run at step ``at``, one row per run, none dropped.
+
+    Parameters
+    ----------
+    run_dirs : iterable of path-like
+        Run directories (see :func:`read_runs`).
+    at : int
+        The step of the table (the thesis: 1 000 000), ≥ 1.
+    window : int
+        The final return is the mean return of the last ``window`` training episodes that
+        finished at or before ``at`` (of all of them when fewer finished), ≥ 1.
+    upside_down : bool
+        Run :func:`upside_down_share` for every HalfCheetah run (at ``at``); other
+        environments are skipped.
+    upside_down_episodes : int
+        Evaluation episodes of that check.
+    label_by : sequence of str
+        Hyper-parameters that split an algorithm's runs into variants (see :func:`read_runs`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``run``, ``env``, ``algo``, ``label``, ``seed``, ``at``, ``steps_planned``,
+        ``steps_reached``, ``reached`` (``steps_reached ≥ at``: a run that has not is kept,
+        flagged False, with the mean of what it has), ``final_return`` (NaN when no episode
+        finished by ``at``), ``episodes`` (how many episodes that mean is over), and
+        ``upside_down_share``, ``upside_down`` (share > 0.5), ``upside_down_checkpoint``,
+        ``upside_down_step`` (the agent file used and its step): NaN / NA / "" / -1 where
+        the check did not run.
+
+    Raises
+    ------
+    InputError
+        For a bad ``at``, ``window`` or ``upside_down_episodes`` or bad run directories.
+    DataError
+        For malformed run files, or a HalfCheetah run without an agent file to check.
+    """
+    for name, value in (("at", at), ("window", window), ("episodes", upside_down_episodes)):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise InputError(f"{name} must be a positive integer, got {value!r}")
+    runs = load_runs(run_dirs, label_by)
+    rows = [_final_row(run, int(at), window, upside_down, upside_down_episodes) for run in runs]
+    table = pd.DataFrame(rows)
+    table["upside_down"] = table["upside_down"].astype("boolean")
+    return table
+
+
+def _final_row(run: Run, at: int, window: int, upside_down: bool, episodes: int) -> dict[str, Any]:
+    finished = run.episodes[run.episodes["step"] <= at].tail(window)
+    row: dict[str, Any] = {
+        "run": str(run.path),
+        "env": run.env,
+        "algo": run.algo,
+        "label": run.label,
+        "seed": run.seed,
+        "at": at,
+        "steps_planned": run.steps_planned,
+        "steps_reached": run.steps_reached,
+        "reached": run.steps_reached >= at,
+        "final_return": float(finished["episode_return"].mean()) if len(finished) else np.nan,
+        "episodes": len(finished),
+        "upside_down_share": np.nan,
+        "upside_down": pd.NA,
+        "upside_down_checkpoint": "",
+        "upside_down_step": -1,
+    }
+    if upside_down and is_half_cheetah(run.env):
+        check = upside_down_share(run.path, at=at, episodes=episodes)
+        row.update(
+            upside_down_share=check["share"],
+            upside_down=check["upside_down"],
+            upside_down_checkpoint=check["checkpoint"],
+            upside_down_step=check["checkpoint_step"],
+        )
+    return row
