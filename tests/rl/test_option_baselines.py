@@ -1,0 +1,479 @@
+"""The option machinery of OC, PPOC, AHP+PPO and DAC+PPO: terminations, the mixture, the
+stored options, each loss against a reference written from REFERENCE.md, DAC's two MDPs and
+OC's target network."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from seqpgm.rl.algos import AHP, DAC, PPOC, OptionCritic
+from seqpgm.rl.losses import gae, normalize_advantages
+from seqpgm.rl.nets import gaussian_log_prob
+from seqpgm.rl.option_losses import two_stream_gae
+from tests.rl.chain import CHAIN, CHAIN_TERMINATING
+
+BASELINES = [OptionCritic, PPOC, AHP, DAC]
+IDS = [cls.algo_name for cls in BASELINES]
+K = 4  # options; the start token is K
+
+
+def _agent(cls, env=CHAIN, num_envs=1, **hparams):
+    settings = {"rollout_length": 8, "epochs": 1, "minibatch_size": 8, **hparams}
+    return cls(env, seed=0, num_envs=num_envs, **settings)
+
+
+def _set(agent, beta=None, option_probs=None, q=None, means=None):
+    """Make the networks' outputs constant in the state: β(s, o) = beta[o], π_O = option_probs,
+    Q_O = q, each option's mean action = means[o] with a negligible std."""
+    net = agent.net
+    with torch.no_grad():
+        if beta is not None:
+            net.beta_weight.zero_()
+            logits = torch.logit(torch.as_tensor(beta, dtype=torch.float32).expand(K))
+            net.beta_bias.copy_(logits.reshape(K, 1, 1))
+        if option_probs is not None:
+            net.option_head.weight.zero_()
+            net.option_head.bias.copy_(torch.tensor(option_probs).log())
+        if q is not None:
+            net.value_head.weight.zero_()
+            values = torch.zeros(net.value_outputs)  # AHP's U_O has the start value last
+            values[: len(q)] = torch.tensor(q)
+            net.value_head.bias.copy_(values)
+        if means is not None:
+            net.mean_weight.zero_()
+            net.mean_bias.copy_(torch.atanh(torch.tensor(means)).reshape(K, 1, -1))
+            net.std_param.fill_(-30.0)
+
+
+def _rollout(agent, length):
+    agent._start_episodes()
+    return agent._collect(length, None)
+
+
+# -- acting ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("env", [CHAIN, CHAIN_TERMINATING])
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_an_episode_start_always_chooses_a_new_option(cls, env):
+    """With β ≈ 0 an option ends only where an episode starts (Chain: every 3 steps)."""
+    agent = _agent(cls, env)
+    _set(agent, beta=1e-6)
+    store = _rollout(agent, 12)
+    prev, option = store["prev_option"][:, 0], store["option"][:, 0]
+    ended = store["termination"][:, 0]
+    starts = torch.tensor([t % 3 == 0 for t in range(12)])
+    assert torch.equal(prev == K, starts)  # the start token exactly at episode starts
+    assert torch.equal(ended == 1, starts)
+    assert torch.equal(option[~starts], prev[~starts])  # kept within the episode
+    assert (option < K).all()
+    agent.close()
+
+
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_beta_one_chooses_anew_at_every_step(cls):
+    agent = _agent(cls)
+    _set(agent, beta=1 - 1e-6, option_probs=[0.25] * 4)
+    store = _rollout(agent, 60)
+    assert (store["termination"] == 1).all()
+    agent.close()
+
+
+def _assert_transitions_follow(store, expected):
+    """The observed P(o | o⁻) after steps that continue an episode agree with ``expected``
+    (K, K) within 4.5 standard errors of each row's count."""
+    prev, option = store["prev_option"].reshape(-1), store["option"].reshape(-1)
+    continuing = prev < K
+    counts = torch.zeros(K, K)
+    for p, o in zip(prev[continuing].tolist(), option[continuing].tolist(), strict=True):
+        counts[p, o] += 1
+    n = counts.sum(1, keepdim=True)
+    assert (n >= 30).all(), n
+    error = 4.5 * (expected * (1 - expected) / n).sqrt() + 1e-3
+    assert ((counts / n - expected).abs() <= error).all(), (counts / n, expected)
+
+
+@pytest.mark.parametrize("cls", [PPOC, AHP, DAC], ids=["ppoc", "ahp", "dac"])
+def test_options_follow_the_mixture_of_eq_2_6(cls):
+    """P(o | o⁻) = (1 − β)·1[o = o⁻] + β·π_O(o), estimated from 6000 steps."""
+    agent = _agent(cls)
+    beta, pi = 0.3, torch.tensor([0.1, 0.2, 0.3, 0.4])
+    _set(agent, beta=beta, option_probs=pi.tolist())
+    expected = (1 - beta) * torch.eye(K) + beta * pi.expand(K, K)
+    _assert_transitions_follow(_rollout(agent, 6000), expected)
+    agent.close()
+
+
+def test_option_critic_chooses_epsilon_greedily_over_q():
+    agent = _agent(OptionCritic)
+    beta, epsilon = 0.5, 0.1
+    _set(agent, beta=beta, q=[0.0, 3.0, 1.0, 2.0], option_probs=[0.7, 0.1, 0.1, 0.1])
+    greedy = torch.tensor([0.0, 1.0, 0.0, 0.0])  # π_O is not used: Q_O's argmax is option 1
+    choice = epsilon / K + (1 - epsilon) * greedy
+    expected = (1 - beta) * torch.eye(K) + beta * choice.expand(K, K)
+    _assert_transitions_follow(_rollout(agent, 6000), expected)
+    agent.close()
+
+
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_actions_come_from_the_stored_option(cls):
+    agent = _agent(cls)
+    means = [[-0.6], [-0.2], [0.2], [0.6]]
+    _set(agent, beta=0.5, option_probs=[0.25] * 4, means=means)
+    store = _rollout(agent, 40)
+    assert len(store["option"].unique()) > 1
+    expected = torch.tensor(means)[store["option"]]
+    torch.testing.assert_close(store["action"], expected, atol=1e-5, rtol=0)
+    agent.close()
+
+
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_predict_carries_the_option_and_restarts_it_at_episode_starts(cls):
+    agent = _agent(cls)
+    _set(agent, beta=1e-6, option_probs=[0.25] * 4)
+    obs = np.zeros((6, 3))
+    _, state = agent.predict(obs)
+    assert state.shape == (6,) and (state < K).all()
+    for _ in range(5):  # β ≈ 0: the options are kept
+        _, kept = agent.predict(obs, state)
+        np.testing.assert_array_equal(kept, state)
+    _set(agent, option_probs=[1e-6, 1e-6, 1e-6, 1 - 3e-6], q=[0.0, 0.0, 0.0, 1.0])
+    start = np.array([True, False, True, False, False, False])
+    _, restarted = agent.predict(obs, state, episode_start=start, deterministic=True)
+    assert (restarted[start] == 3).all()  # chosen anew (π_O and Q_O both favour option 3)
+    np.testing.assert_array_equal(restarted[~start], state[~start])
+    agent.close()
+
+
+# -- what the rollout stores --------------------------------------------------------------------
+def _outputs(agent, store):
+    obs = store["obs"].reshape(-1, agent.obs_dim)
+    with torch.no_grad():
+        return agent.net(obs)
+
+
+def _gaussian_at(out, option, action):
+    rows = torch.arange(option.numel())
+    return gaussian_log_prob(action, out.mean[rows, option], out.std[option])
+
+
+def _reference_mixture(out, prev):
+    """π̂ row by row, written out from eq. 2.6."""
+    pi = out.option_logits.softmax(-1)
+    rows = []
+    for i, p in enumerate(prev.tolist()):
+        if p == K:
+            rows.append(pi[i])
+        else:
+            b = out.beta[i, p]
+            rows.append((1 - b) * torch.eye(K)[p] + b * pi[i])
+    return torch.stack(rows)
+
+
+@pytest.mark.parametrize("env", [CHAIN, CHAIN_TERMINATING])
+def test_ppoc_stores_the_log_prob_and_q_of_the_stored_option(env):
+    agent = _agent(PPOC, env)
+    store = _rollout(agent, 24)
+    out, option = _outputs(agent, store), store["option"].reshape(-1)
+    action = store["action"].reshape(-1, 1)
+    torch.testing.assert_close(store["log_prob"].reshape(-1), _gaussian_at(out, option, action))
+    rows = torch.arange(option.numel())
+    torch.testing.assert_close(store["value"].reshape(-1), out.values[rows, option])
+
+
+def test_ahp_stores_the_joint_log_prob_and_u_of_the_previous_option():
+    agent = _agent(AHP)
+    _set(agent, beta=0.4)
+    store = _rollout(agent, 24)
+    out = _outputs(agent, store)
+    prev, option = store["prev_option"].reshape(-1), store["option"].reshape(-1)
+    ended = store["termination"].reshape(-1)
+    gaussian = _gaussian_at(out, option, store["action"].reshape(-1, 1))
+    log_pi = out.option_logits.log_softmax(-1)
+    expected = []
+    for i in range(option.numel()):
+        if prev[i] == K:
+            expected.append(log_pi[i, option[i]] + gaussian[i])
+        elif ended[i] == 1:
+            b = out.beta[i, prev[i]]
+            expected.append(b.log() + log_pi[i, option[i]] + gaussian[i])
+        else:
+            assert option[i] == prev[i]
+            expected.append((1 - out.beta[i, prev[i]]).log() + gaussian[i])
+    torch.testing.assert_close(store["log_prob"].reshape(-1), torch.stack(expected))
+    assert out.values.shape[1] == K + 1  # U_O(s, o⁻) and U_O(s, start)
+    rows = torch.arange(prev.numel())
+    torch.testing.assert_close(store["value"].reshape(-1), out.values[rows, prev])
+
+
+def test_dac_stores_both_mdps_log_probs_and_values():
+    agent = _agent(DAC)
+    _set(agent, beta=0.4)
+    store = _rollout(agent, 24)
+    out = _outputs(agent, store)
+    prev, option = store["prev_option"].reshape(-1), store["option"].reshape(-1)
+    rows = torch.arange(option.numel())
+    mixture = _reference_mixture(out, prev)
+    torch.testing.assert_close(store["high_log_prob"].reshape(-1), mixture[rows, option].log())
+    torch.testing.assert_close(store["high_value"].reshape(-1), (mixture * out.values).sum(-1))
+    gaussian = _gaussian_at(out, option, store["action"].reshape(-1, 1))
+    torch.testing.assert_close(store["low_log_prob"].reshape(-1), gaussian)
+    torch.testing.assert_close(store["low_value"].reshape(-1), out.values[rows, option])
+
+
+@pytest.mark.parametrize("cls", [PPOC, DAC], ids=["ppoc", "dac"])
+def test_truncations_and_rollout_ends_bootstrap_from_the_mixture_value(cls):
+    """V(s, o) = Σ π̂(o' | s, o) Q_O(s, o') with o the option just used."""
+    agent = _agent(cls)
+    _set(agent, beta=0.3, option_probs=[0.1, 0.2, 0.3, 0.4], q=[1.0, 2.0, 3.0, 4.0])
+    agent._start_episodes()
+    store = agent._collect(2, None)  # the Chain episode (3 steps) goes on
+    last = store["option"][-1]
+    pi = torch.tensor([0.1, 0.2, 0.3, 0.4])
+    mixture = 0.7 * torch.eye(K)[last] + 0.3 * pi
+    expected = (mixture * torch.tensor([1.0, 2.0, 3.0, 4.0])).sum(-1)
+    torch.testing.assert_close(store["last_value"], expected)
+
+
+def test_ahp_bootstraps_from_u_of_the_option_just_used():
+    agent = _agent(AHP)
+    _set(agent, q=[1.0, 2.0, 3.0, 4.0, 5.0])
+    agent._start_episodes()
+    store = agent._collect(2, None)
+    expected = torch.tensor([1.0, 2.0, 3.0, 4.0])[store["option"][-1]]
+    torch.testing.assert_close(store["last_value"], expected)
+
+
+# -- the losses against references --------------------------------------------------------------
+def _captured_batches(agent, length=24):
+    """Collect a rollout and run its update, keeping what the update handed each epochs loop."""
+    store = _rollout(agent, length)
+    calls = []
+    original = agent._train_epochs
+
+    def capture(batch, loss, names, epochs=None):
+        calls.append((batch, loss, names, epochs))
+        return original(batch, loss, names, epochs)
+
+    agent._train_epochs = capture
+    agent._update(store)
+    return store, calls
+
+
+def _clip_objective(log_prob, old, advantage, clip=0.2):
+    ratio = (log_prob - old).exp()
+    return -torch.minimum(ratio * advantage, ratio.clamp(1 - clip, 1 + clip) * advantage).mean()
+
+
+def _loss_of(agent, loss_fn, batch):
+    with torch.no_grad():
+        loss, _ = loss_fn(batch)
+    return loss
+
+
+def _perturbed(agent):
+    """Move every parameter a little, so that ratios differ from 1 in the losses."""
+    generator = torch.Generator().manual_seed(5)
+    with torch.no_grad():
+        for p in agent.net.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=generator))
+
+
+def test_ppoc_loss_matches_its_reference():
+    agent = _agent(PPOC, CHAIN_TERMINATING)
+    _set(agent, beta=0.4)
+    store, calls = _captured_batches(agent)
+    ((batch, loss_fn, _, _),) = calls
+    advantages, returns = gae(
+        store["reward"], store["value"], store["done"], store["last_value"], 0.99, 0.95
+    )
+    torch.testing.assert_close(batch["advantage"], normalize_advantages(advantages.reshape(-1)))
+    torch.testing.assert_close(batch["return"], returns.reshape(-1))
+    _perturbed(agent)
+    with torch.no_grad():
+        out = agent.net(batch["obs"])
+    option, prev, adv = batch["option"], batch["prev_option"], batch["advantage"]
+    rows = torch.arange(option.numel())
+    policy = _clip_objective(_gaussian_at(out, option, batch["action"]), batch["old_log_prob"], adv)
+    log_pi = out.option_logits.log_softmax(-1)
+    option_pg = -(log_pi[rows, option] * adv).mean()
+    option_entropy = -(log_pi.exp() * log_pi).sum(-1).mean()
+    q = out.values
+    v = (log_pi.exp() * q).sum(-1)
+    term = []
+    for i, p in enumerate(prev.tolist()):
+        term.append(0.0 if p == K else out.beta[i, p] * (q[i, p] - v[i] + 0.01))
+    termination = torch.stack([torch.as_tensor(t) for t in term]).mean()
+    value = (q[rows, option] - batch["return"]).pow(2).mean()
+    expected = policy + option_pg + termination + 0.5 * value - 0.01 * option_entropy
+    torch.testing.assert_close(_loss_of(agent, loss_fn, batch), expected)
+
+
+def test_ahp_loss_matches_its_reference():
+    agent = _agent(AHP, CHAIN_TERMINATING)
+    _set(agent, beta=0.4)
+    store, calls = _captured_batches(agent)
+    ((batch, loss_fn, _, _),) = calls
+    _, returns = gae(
+        store["reward"], store["value"], store["done"], store["last_value"], 0.99, 0.95
+    )
+    torch.testing.assert_close(batch["return"], returns.reshape(-1))
+    _perturbed(agent)
+    with torch.no_grad():
+        out = agent.net(batch["obs"])
+    prev, option, ended = batch["prev_option"], batch["option"], batch["termination"]
+    gaussian = _gaussian_at(out, option, batch["action"])
+    log_pi = out.option_logits.log_softmax(-1)
+    joint = []
+    for i in range(option.numel()):
+        if prev[i] == K:
+            joint.append(log_pi[i, option[i]] + gaussian[i])
+        elif ended[i] == 1:
+            joint.append(out.beta[i, prev[i]].log() + log_pi[i, option[i]] + gaussian[i])
+        else:
+            joint.append((1 - out.beta[i, prev[i]]).log() + gaussian[i])
+    policy = _clip_objective(torch.stack(joint), batch["old_log_prob"], batch["advantage"])
+    rows = torch.arange(prev.numel())
+    value = (out.values[rows, prev] - batch["return"]).pow(2).mean()
+    torch.testing.assert_close(_loss_of(agent, loss_fn, batch), policy + 0.5 * value)
+
+
+def test_dac_runs_both_mdps_five_epochs_each_in_random_order_with_their_own_targets():
+    agent = _agent(DAC, CHAIN_TERMINATING, epochs=5)
+    _set(agent, beta=0.4)
+    orders = []
+    for _ in range(8):
+        store, calls = _captured_batches(agent)
+        assert [epochs for *_, epochs in calls] == [5, 5]
+        names = [names for _, _, names, _ in calls]
+        orders.append("high" if "skill_policy_loss" in names[0] else "low")
+        batches = {("high" if "skill_policy_loss" in n else "low"): b for b, _, n, _ in calls}
+        high_adv, high_ret, low_adv, low_ret = two_stream_gae(
+            store["reward"],
+            store["done"],
+            store["high_value"],
+            store["low_value"],
+            store["last_value"],
+            0.99,
+            0.95,
+        )
+        torch.testing.assert_close(batches["high"]["return"], high_ret.reshape(-1))
+        torch.testing.assert_close(batches["low"]["return"], low_ret.reshape(-1))
+        torch.testing.assert_close(
+            batches["high"]["advantage"], normalize_advantages(high_adv.reshape(-1))
+        )
+        torch.testing.assert_close(
+            batches["low"]["advantage"], normalize_advantages(low_adv.reshape(-1))
+        )
+    assert set(orders) == {"high", "low"}  # the order is drawn, not fixed
+
+
+def test_dac_losses_match_their_references():
+    agent = _agent(DAC, CHAIN_TERMINATING)
+    _set(agent, beta=0.4)
+    _, calls = _captured_batches(agent)
+    batches = {("high" if "skill_policy_loss" in n else "low"): (b, f) for b, f, n, _ in calls}
+    _perturbed(agent)
+    high, high_loss = batches["high"]
+    with torch.no_grad():
+        out = agent.net(high["obs"])
+    rows = torch.arange(high["option"].numel())
+    mixture = _reference_mixture(out, high["prev_option"])
+    log_prob = mixture[rows, high["option"]].log()
+    policy = _clip_objective(log_prob, high["old_log_prob"], high["advantage"])
+    entropy = -(mixture * mixture.log()).sum(-1).mean()
+    # V(s, o⁻) weighs the current Q_O with the rollout's mixture, regressed on the high return
+    value = ((high["old_mixture"] * out.values).sum(-1) - high["return"]).pow(2).mean()
+    expected = policy + 0.5 * value - 0.01 * entropy
+    torch.testing.assert_close(_loss_of(agent, high_loss, high), expected)
+
+    low, low_loss = batches["low"]
+    with torch.no_grad():
+        out = agent.net(low["obs"])
+    option = low["option"]
+    gaussian = _gaussian_at(out, option, low["action"])
+    policy = _clip_objective(gaussian, low["old_log_prob"], low["advantage"])
+    value = (out.values[rows, option] - low["return"]).pow(2).mean()
+    torch.testing.assert_close(_loss_of(agent, low_loss, low), policy + 0.5 * value)
+
+
+def test_option_critic_update_matches_its_reference():
+    """Loss and gradient of one A2C step: n-step returns, the intra-option policy gradient
+    with a fixed advantage, the entropy bonus, the termination loss, the critic."""
+    agent = _agent(OptionCritic, CHAIN_TERMINATING, rollout_length=5)
+    _set(agent, beta=0.4, q=[1.0, -1.0, 0.5, 2.0])
+    store = _rollout(agent, 5)
+    out = agent.net(store["obs"].reshape(5, -1))
+    returns = torch.zeros(5)
+    running = store["last_value"][0]
+    for t in range(4, -1, -1):
+        running = store["reward"][t, 0] + 0.99 * (1 - store["done"][t, 0]) * running
+        returns[t] = running
+    option, prev = store["option"][:, 0], store["prev_option"][:, 0]
+    rows = torch.arange(5)
+    q = out.values
+    gaussian = _gaussian_at(out, option, store["action"][:, 0])
+    advantage = (returns - q[rows, option]).detach()
+    std = out.std[option]
+    entropy = (0.5 + 0.5 * math.log(2 * math.pi) + std.log()).sum(-1).mean()
+    v = 0.9 * q.max(-1).values + 0.1 * q.mean(-1)
+    term = torch.stack(
+        [
+            torch.zeros(()) if p == K else out.beta[i, p] * (q[i, p] - v[i] + 0.01).detach()
+            for i, p in enumerate(prev.tolist())
+        ]
+    ).mean()
+    expected = (
+        -(gaussian * advantage).mean()
+        - 0.01 * entropy
+        + term
+        + 0.5 * (q[rows, option] - returns).pow(2).mean()
+    )
+    captured = []
+    agent._clip_and_step = captured.append  # keep the loss, take no step
+    agent._update(store)
+    (loss,) = captured
+    torch.testing.assert_close(loss, expected)
+    params = list(agent.net.parameters())
+    for got, want in zip(
+        torch.autograd.grad(loss, params, allow_unused=True, retain_graph=True),
+        torch.autograd.grad(expected, params, allow_unused=True),
+        strict=True,
+    ):
+        if want is None:
+            assert got is None or not got.any()
+        else:
+            torch.testing.assert_close(got, want)
+
+
+def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
+    agent = _agent(OptionCritic, rollout_length=4, target_sync_steps=8, iteration_rollouts=1)
+    initial = {k: v.clone() for k, v in agent.net.state_dict().items()}
+    agent.learn(4)  # one update: no sync yet
+    assert all(torch.equal(v, initial[k]) for k, v in agent.target_net.state_dict().items())
+    assert not all(torch.equal(v, initial[k]) for k, v in agent.net.state_dict().items())
+    # the bootstrap is U = (1 − β) Q(s, o) + β max Q of the target network
+    with torch.no_grad():
+        agent.target_net.value_head.weight.zero_()
+        agent.target_net.value_head.bias.copy_(torch.tensor([1.0, 2.0, 3.0, 4.0]))
+        agent.target_net.beta_weight.zero_()
+        agent.target_net.beta_bias.fill_(0.0)  # β = 0.5
+    obs = torch.zeros(1, agent.obs_dim)
+    option = int(agent.options.previous[0])
+    expected = 0.5 * (option + 1.0) + 0.5 * 4.0
+    torch.testing.assert_close(agent._state_value(obs, np.arange(1)), torch.tensor([expected]))
+    agent.learn(4, reset_num_timesteps=False)  # 8 vector steps: synced after this update
+    for name, value in agent.net.state_dict().items():
+        assert torch.equal(agent.target_net.state_dict()[name], value), name
+
+
+# -- learning ------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("cls", "threshold"), [(PPOC, 150), (AHP, 150), (DAC, 150), (OptionCritic, 20)], ids=IDS
+)
+def test_return_rises_on_inverted_pendulum(cls, threshold):
+    """InvertedPendulum-v5, 30 720 steps (≈ 15 s each here): a random policy balances ≈ 8
+    steps; the last 20 training episodes must average above the threshold."""
+    agent = cls("InvertedPendulum-v5", seed=0).learn(30_720)
+    assert len(agent.recent_returns) == 20
+    assert np.mean(agent.recent_returns) > threshold
