@@ -29,9 +29,12 @@ def small_config(tmp_path_factory):
     return path
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sa"])
+@pytest.mark.parametrize("algo", ["ppo", "sa", "oc", "ppoc", "ahp", "dac"])
 def test_short_run_writes_every_file(tmp_path, algo, small_config):
     out = tmp_path / "run"
+    if algo == "oc":  # iterations of 64 A2C rollouts of 4 steps: 256 steps, as the others
+        small_config = tmp_path / "oc.toml"
+        small_config.write_text("rollout_length = 4\niteration_rollouts = 64\n")
     proc = run_cli(
         "train",
         "--algo",
@@ -54,7 +57,7 @@ def test_short_run_writes_every_file(tmp_path, algo, small_config):
     assert "2048 steps" in proc.stdout
     config = json.loads((out / "config.json").read_text())
     assert config["algo"] == algo and config["env"] == ENV and config["steps"] == 2048
-    assert config["hparams"]["rollout_length"] == 256
+    assert config["hparams"]["rollout_length"] == (4 if algo == "oc" else 256)
     lines = (out / "progress.csv").read_text().splitlines()
     header = lines[0].split(",")
     assert {
@@ -71,13 +74,18 @@ def test_short_run_writes_every_file(tmp_path, algo, small_config):
     assert all(r["task"] == ENV for r in rows)
     assert sum(r["kind"] == "update" for r in rows) == 8
     skills = (out / "skills.csv").read_text().splitlines()
-    assert skills[0] == "env,episode,t,skill"
-    assert len(skills) == (2049 if algo == "sa" else 1)
-    if algo == "sa":  # each episode's rows count t = 0, 1, … over its whole length
+    hierarchical = algo != "ppo"
+    terminations = algo not in ("ppo", "sa")
+    assert skills[0] == "env,episode,t,skill" + (",termination" if terminations else "")
+    assert len(skills) == (2049 if hierarchical else 1)
+    if hierarchical:  # each episode's rows count t = 0, 1, … over its whole length
         table = [tuple(int(v) for v in line.split(",")) for line in skills[1:]]
-        assert {skill for *_, skill in table} <= {0, 1, 2, 3}
+        assert {row[3] for row in table} <= {0, 1, 2, 3}
+        if terminations:  # an option is chosen anew at every episode start
+            assert all(row[4] == 1 for row in table if row[2] == 0)
+            assert {row[4] for row in table} == {0, 1}
         lengths: dict[int, list[int]] = {}
-        for _, episode, t, _ in table:
+        for _, episode, t, *_ in table:
             lengths.setdefault(episode, []).append(t)
         assert all(ts == list(range(len(ts))) for ts in lengths.values())
         finished = [int(r["episode_length"]) for r in rows if r["kind"] == "episode"]
