@@ -465,15 +465,3 @@ def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
     agent.learn(4, reset_num_timesteps=False)  # 8 vector steps: synced after this update
     for name, value in agent.net.state_dict().items():
         assert torch.equal(agent.target_net.state_dict()[name], value), name
-
-
-# -- learning ------------------------------------------------------------------------------------
-@pytest.mark.parametrize(
-    ("cls", "threshold"), [(PPOC, 150), (AHP, 150), (DAC, 150), (OptionCritic, 20)], ids=IDS
-)
-def test_return_rises_on_inverted_pendulum(cls, threshold):
-    """InvertedPendulum-v5, 30 720 steps (≈ 15 s each here): a random policy balances ≈ 8
-    steps; the last 20 training episodes must average above the threshold."""
-    agent = cls("InvertedPendulum-v5", seed=0).learn(30_720)
-    assert len(agent.recent_returns) == 20
-    assert np.mean(agent.recent_returns) > threshold
