@@ -98,9 +98,12 @@ def test_the_ahp_probabilities_of_every_outcome_sum_to_one():
     zero = torch.zeros(1)
     total = ahp_log_prob(beta, log_pi, torch.tensor([2]), zero, torch.tensor([False]), zero).exp()
     for o in range(4):
-        total = total + ahp_log_prob(
-            beta, log_pi, torch.tensor([o]), torch.ones(1), torch.tensor([False]), zero
-        ).exp()
+        total = (
+            total
+            + ahp_log_prob(
+                beta, log_pi, torch.tensor([o]), torch.ones(1), torch.tensor([False]), zero
+            ).exp()
+        )
     torch.testing.assert_close(total, torch.ones(1))
 
 
