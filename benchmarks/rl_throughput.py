@@ -1,23 +1,27 @@
-"""Training throughput of PPO and Skill-Action, and start-up time (JSON lines).
+"""Training throughput of every algorithm beside PPO's, and start-up time (JSON lines).
 
-* ``throughput``: steady-state environment steps per second on HalfCheetah-v5 with 1 env,
-  rollout 2048, 10 epochs, minibatch 64 (the thesis / DAC settings). The first update is a
-  warm-up and is excluded; then ``--updates`` updates of each are timed, PPO and SA
-  alternating in one process so that both see the same machine; medians are reported. Where
-  the time goes: the rollout and update shares, µs per environment step in the rollout, ms
-  per minibatch in the update, and the raw environment's own steps per second.
+* ``throughput``: steady-state environment steps per second on HalfCheetah-v5 with 1 env and
+  each algorithm's default settings (PPO, SA, PPOC, AHP: rollout 2048, 10 epochs, minibatch
+  64; DAC: 5 epochs on each of its two MDPs; OC: A2C rollouts of 5 steps, iterations of 2000
+  steps). The first iteration is a warm-up and is excluded; then ``--updates`` iterations of
+  each are timed, the algorithms alternating in one process so that all see the same machine;
+  medians are reported. Where the time goes: the rollout and update shares, µs per
+  environment step in the rollout, ms per gradient step in the update, and the raw
+  environment's own steps per second.
 * ``checkpoint``: what saving costs in a real ``seqpgm.rl.training.train`` run of
-  ``--checkpoint-updates`` updates (default settings), for PPO and SA, with a checkpoint after
-  every update and with the default cadence (``DEFAULT_CHECKPOINT_EVERY``): seconds per
-  checkpoint (the agent's state, log flush, atomic write with fsync; median) and the share of
-  training time the periodic checkpoints take (the one-off saves at the end left out).
+  ``--checkpoint-updates`` iterations (default settings), per algorithm, with a checkpoint
+  after every iteration and with the default cadence (``DEFAULT_CHECKPOINT_EVERY``): seconds
+  per checkpoint (the agent's state, log flush, atomic write with fsync; median) and the
+  share of training time the periodic checkpoints take (the one-off saves at the end left
+  out).
 * ``startup``: wall time of ``seqpgm rl train --steps 1`` (imports, environment creation, one
   step, one update, the run directory) and of importing the package.
 
-Targets: PPO ≥ 1500 steps/s here; SA ≥ 0.8 × PPO measured in the same run; checkpoints < 5 %
-of training time at the default cadence, for every algorithm.
+Targets: PPO ≥ 1500 steps/s here; SA, PPOC, AHP and DAC ≥ 0.8 × PPO and OC ≥ 0.5 × PPO,
+measured in the same run; checkpoints < 5 % of training time at the default cadence.
 
-Usage: ``python benchmarks/rl_throughput.py [--updates 3] [--env HalfCheetah-v5]``
+Usage: ``python benchmarks/rl_throughput.py [--updates 3] [--env HalfCheetah-v5]
+[--algos ppo sa oc ppoc ahp dac]``
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import subprocess
 import sys
 import tempfile
@@ -49,20 +54,39 @@ def raw_env_steps_per_second(env_id: str, steps: int = 5000) -> float:
     return steps / elapsed
 
 
-def throughput(env_id: str, updates: int) -> list[dict]:
-    """Time PPO and SA updates alternately, so that load on the machine hits both alike."""
+ALGOS = ("ppo", "sa", "oc", "ppoc", "ahp", "dac")
+TARGET_OVER_PPO = {"sa": 0.8, "ppoc": 0.8, "ahp": 0.8, "dac": 0.8, "oc": 0.5}
+
+
+def iteration_steps(agent) -> int:
+    """Environment steps of one logged update (OC: one iteration of its short rollouts)."""
+    config = agent.config
+    return config.rollout_length * getattr(config, "iteration_rollouts", 1)
+
+
+def gradient_steps(algo: str, agent, steps: int) -> int:
+    """Optimiser steps an iteration of ``steps`` environment steps takes."""
+    config = agent.config
+    if algo == "oc":
+        return steps // config.rollout_length
+    passes = 2 if algo == "dac" else 1  # DAC: its high and its low MDP
+    return passes * config.epochs * math.ceil(steps / config.minibatch_size)
+
+
+def throughput(env_id: str, updates: int, algos: tuple[str, ...] = ALGOS) -> list[dict]:
+    """Time the algorithms' iterations alternately, so that load on the machine hits all alike."""
     from seqpgm.rl.algos import ALGORITHMS
 
-    agents = {algo: ALGORITHMS[algo](env_id, seed=0) for algo in ("ppo", "sa")}
+    agents = {algo: ALGORITHMS[algo](env_id, seed=0) for algo in algos}
     stats: dict[str, list[dict[str, float]]] = {algo: [] for algo in agents}
     seconds: dict[str, list[float]] = {algo: [] for algo in agents}
     for agent in agents.values():
-        agent.learn(agent.config.rollout_length)  # warm-up: first allocations, lazy imports
+        agent.learn(iteration_steps(agent))  # warm-up: first allocations, lazy imports
     for _ in range(updates):
         for algo, agent in agents.items():
             start = time.perf_counter()
             agent.learn(
-                agent.config.rollout_length,
+                iteration_steps(agent),
                 callback=lambda _, s, algo=algo: stats[algo].append(dict(s)),
                 reset_num_timesteps=False,
             )
@@ -70,10 +94,9 @@ def throughput(env_id: str, updates: int) -> list[dict]:
     rows = []
     for algo, agent in agents.items():
         config = agent.config
-        rollout = config.rollout_length
+        steps = iteration_steps(agent)
         rollout_s = float(np.median([s["rollout_seconds"] for s in stats[algo]]))
         update_s = float(np.median([s["update_seconds"] for s in stats[algo]]))
-        minibatches = config.epochs * rollout / config.minibatch_size
         rows.append(
             {
                 "benchmark": "rl_throughput",
@@ -81,31 +104,35 @@ def throughput(env_id: str, updates: int) -> list[dict]:
                 "algo": algo,
                 "env": env_id,
                 "num_envs": 1,
-                "rollout_length": rollout,
+                "rollout_length": config.rollout_length,
+                "iteration_steps": steps,
                 "epochs": config.epochs,
                 "minibatch_size": config.minibatch_size,
                 "timed_updates": updates,
-                "steps_per_second": round(rollout / float(np.median(seconds[algo])), 1),
+                "steps_per_second": round(steps / float(np.median(seconds[algo])), 1),
                 "rollout_seconds_per_update": round(rollout_s, 4),
                 "update_seconds_per_update": round(update_s, 4),
                 "rollout_share": round(rollout_s / (rollout_s + update_s), 3),
-                "rollout_us_per_step": round(1e6 * rollout_s / rollout, 1),
-                "update_ms_per_minibatch": round(1e3 * update_s / minibatches, 3),
+                "rollout_us_per_step": round(1e6 * rollout_s / steps, 1),
+                "update_ms_per_gradient_step": round(
+                    1e3 * update_s / gradient_steps(algo, agent, steps), 3
+                ),
             }
         )
         agent.close()
     return rows
 
 
-def checkpoint_cost(env_id: str, updates: int) -> list[dict]:
+def checkpoint_cost(env_id: str, updates: int, algos: tuple[str, ...] = ALGOS) -> list[dict]:
     """Time every checkpoint of real training runs, at cadence 1 and the default."""
     from seqpgm.rl import training
     from seqpgm.rl.algos import ALGORITHMS
 
     rows = []
     original = training._save_checkpoint
-    for algo in ("ppo", "sa"):
-        rollout = ALGORITHMS[algo].config_class().rollout_length
+    for algo in algos:
+        defaults = ALGORITHMS[algo].config_class()
+        rollout = defaults.rollout_length * getattr(defaults, "iteration_rollouts", 1)
         for every in (1, training.DEFAULT_CHECKPOINT_EVERY):
             seconds: list[float] = []
 
@@ -203,9 +230,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--only", choices=["throughput", "checkpoint", "startup"], help="One measurement."
     )
+    parser.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
     args = parser.parse_args(argv)
+    algos = tuple(dict.fromkeys(["ppo", *args.algos]))  # PPO is the reference of the ratios
     if args.only in (None, "checkpoint"):
-        for row in checkpoint_cost(args.env, args.checkpoint_updates):
+        for row in checkpoint_cost(args.env, args.checkpoint_updates, algos):
             print(json.dumps(row), flush=True)
     if args.only == "checkpoint":
         return
@@ -213,21 +242,24 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(startup(args.env)), flush=True)
         return
     raw = raw_env_steps_per_second(args.env)
-    rows = throughput(args.env, args.updates)
-    ppo, sa = rows
-    for row in rows:
+    rows = {row["algo"]: row for row in throughput(args.env, args.updates, algos)}
+    for row in rows.values():
         row["raw_env_steps_per_second"] = round(raw, 1)
         print(json.dumps(row), flush=True)
+    ppo = rows["ppo"]["steps_per_second"]
+    ratios = {algo: round(row["steps_per_second"] / ppo, 3) for algo, row in rows.items()}
     print(
         json.dumps(
             {
                 "benchmark": "rl_throughput",
                 "measurement": "ratio",
-                "sa_over_ppo": round(sa["steps_per_second"] / ppo["steps_per_second"], 3),
+                "over_ppo": {a: r for a, r in ratios.items() if a != "ppo"},
+                "target_over_ppo": {a: TARGET_OVER_PPO[a] for a in ratios if a != "ppo"},
+                "meets_target": {
+                    a: r >= TARGET_OVER_PPO[a] for a, r in ratios.items() if a != "ppo"
+                },
                 "target_ppo_steps_per_second": 1500,
-                "target_sa_over_ppo": 0.8,
-                "meets_ppo_target": ppo["steps_per_second"] >= 1500,
-                "meets_sa_target": sa["steps_per_second"] >= 0.8 * ppo["steps_per_second"],
+                "meets_ppo_target": ppo >= 1500,
             }
         ),
         flush=True,
