@@ -7,8 +7,12 @@ SkillAction, PPO
     ``.learn(total_timesteps, reset_num_timesteps=True)``, ``.predict(obs, state)`` (from its
     own seeded generator), ``.save(path)``, ``.load(path)``, ``.freeze(names)`` /
     ``.unfreeze()``.
-SkillActionConfig, OnPolicyConfig
-    Their hyper-parameters (the thesis / DAC settings by default).
+OptionCritic, PPOC, AHP, DAC
+    The option baselines of §3.1 on the same core (4 options, DAC's networks and settings),
+    with the same methods; ``predict``'s state is the option.
+SkillActionConfig, OnPolicyConfig, OptionCriticConfig, PPOCConfig, DACConfig
+    Their hyper-parameters (the thesis / DAC settings by default; AHP takes OnPolicyConfig's
+    fields and ``num_options``).
 make_env
     Vector environments for gymnasium ids with Box actions and ``dmc:domain/task``.
 train, evaluate
@@ -29,7 +33,19 @@ from typing import TYPE_CHECKING
 from seqpgm._util.lazy import lazy_attributes
 
 if TYPE_CHECKING:
-    from seqpgm.rl.algos import PPO, OnPolicyConfig, SkillAction, SkillActionConfig
+    from seqpgm.rl.algos import (
+        AHP,
+        DAC,
+        PPO,
+        PPOC,
+        DACConfig,
+        OnPolicyConfig,
+        OptionCritic,
+        OptionCriticConfig,
+        PPOCConfig,
+        SkillAction,
+        SkillActionConfig,
+    )
     from seqpgm.rl.analysis import (
         final_returns,
         learning_curves,
@@ -42,8 +58,15 @@ if TYPE_CHECKING:
     from seqpgm.rl.training import evaluate, train
 
 __all__ = [
+    "AHP",
+    "DAC",
     "PPO",
+    "PPOC",
+    "DACConfig",
     "OnPolicyConfig",
+    "OptionCritic",
+    "OptionCriticConfig",
+    "PPOCConfig",
     "SkillAction",
     "SkillActionConfig",
     "evaluate",
@@ -62,6 +85,13 @@ __getattr__, __dir__ = lazy_attributes(
     {
         "PPO": "seqpgm.rl.algos",
         "OnPolicyConfig": "seqpgm.rl.algos",
+        "OptionCritic": "seqpgm.rl.algos",
+        "OptionCriticConfig": "seqpgm.rl.algos",
+        "PPOC": "seqpgm.rl.algos",
+        "PPOCConfig": "seqpgm.rl.algos",
+        "AHP": "seqpgm.rl.algos",
+        "DAC": "seqpgm.rl.algos",
+        "DACConfig": "seqpgm.rl.algos",
         "SkillAction": "seqpgm.rl.algos",
         "SkillActionConfig": "seqpgm.rl.algos",
         "make_env": "seqpgm.rl.envs",
