@@ -145,6 +145,32 @@ def test_predict_carries_the_option_and_restarts_it_at_episode_starts(cls):
     agent.close()
 
 
+@pytest.mark.parametrize("cls", [PPOC, OptionCritic], ids=["ppoc", "oc"])
+def test_predict_chooses_new_options_as_acting_does(cls):
+    """Where an option ends, predict draws from π_O (OC: ε-greedy over Q_O); deterministic
+    predict takes the best option of each row."""
+    agent = _agent(cls)
+    pi = [0.1, 0.2, 0.3, 0.4]
+    _set(agent, beta=1 - 1e-6, option_probs=pi, q=[0.0, 3.0, 1.0, 2.0])
+    _, options = agent.predict(np.zeros((4000, 3)))
+    frequencies = np.bincount(options, minlength=K) / 4000
+    greedy = np.full(K, 0.1 / K) + 0.9 * np.eye(K)[1]  # OC: ε = 0.1, Q_O's best is 1
+    expected = greedy if cls is OptionCritic else np.array(pi)
+    np.testing.assert_allclose(frequencies, expected, atol=0.03)
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():  # the best option now depends on the state
+        head = agent.net.value_head if cls is OptionCritic else agent.net.option_head
+        head.weight.copy_(20 * torch.randn(head.weight.shape, generator=generator))
+    obs = torch.randn(20, 3, generator=generator).numpy()
+    with torch.no_grad():
+        out = agent.net(torch.from_numpy(agent.normalizer.normalize(obs.astype(np.float64))))
+    scores = out.values if cls is OptionCritic else out.option_logits
+    best = scores.argmax(-1).numpy()
+    assert len(set(best.tolist())) > 1
+    np.testing.assert_array_equal(agent.predict(obs, deterministic=True)[1], best)
+    agent.close()
+
+
 # -- what the rollout stores --------------------------------------------------------------------
 def _outputs(agent, store):
     obs = store["obs"].reshape(-1, agent.obs_dim)
@@ -280,7 +306,7 @@ def _perturbed(agent):
 
 
 def test_ppoc_loss_matches_its_reference():
-    agent = _agent(PPOC, CHAIN_TERMINATING)
+    agent = _agent(PPOC, CHAIN_TERMINATING, entropy_coef=0.05)
     _set(agent, beta=0.4)
     store, calls = _captured_batches(agent)
     ((batch, loss_fn, _, _),) = calls
@@ -305,12 +331,20 @@ def test_ppoc_loss_matches_its_reference():
         term.append(0.0 if p == K else out.beta[i, p] * (q[i, p] - v[i] + 0.01))
     termination = torch.stack([torch.as_tensor(t) for t in term]).mean()
     value = (q[rows, option] - batch["return"]).pow(2).mean()
-    expected = policy + option_pg + termination + 0.5 * value - 0.01 * option_entropy
+    gaussian_entropy = (0.5 + 0.5 * math.log(2 * math.pi) + out.std[option].log()).sum(-1)
+    expected = (
+        policy
+        + option_pg
+        + termination
+        + 0.5 * value
+        - 0.01 * option_entropy
+        - 0.05 * gaussian_entropy.mean()
+    )
     torch.testing.assert_close(_loss_of(agent, loss_fn, batch), expected)
 
 
 def test_ahp_loss_matches_its_reference():
-    agent = _agent(AHP, CHAIN_TERMINATING)
+    agent = _agent(AHP, CHAIN_TERMINATING, entropy_coef=0.05)
     _set(agent, beta=0.4)
     store, calls = _captured_batches(agent)
     ((batch, loss_fn, _, _),) = calls
@@ -335,7 +369,9 @@ def test_ahp_loss_matches_its_reference():
     policy = _clip_objective(torch.stack(joint), batch["old_log_prob"], batch["advantage"])
     rows = torch.arange(prev.numel())
     value = (out.values[rows, prev] - batch["return"]).pow(2).mean()
-    torch.testing.assert_close(_loss_of(agent, loss_fn, batch), policy + 0.5 * value)
+    entropy = (0.5 + 0.5 * math.log(2 * math.pi) + out.std[option].log()).sum(-1).mean()
+    expected = policy + 0.5 * value - 0.05 * entropy
+    torch.testing.assert_close(_loss_of(agent, loss_fn, batch), expected)
 
 
 def test_dac_runs_both_mdps_five_epochs_each_in_random_order_with_their_own_targets():
@@ -369,7 +405,7 @@ def test_dac_runs_both_mdps_five_epochs_each_in_random_order_with_their_own_targ
 
 
 def test_dac_losses_match_their_references():
-    agent = _agent(DAC, CHAIN_TERMINATING)
+    agent = _agent(DAC, CHAIN_TERMINATING, entropy_coef=0.05)
     _set(agent, beta=0.4)
     _, calls = _captured_batches(agent)
     batches = {("high" if "skill_policy_loss" in n else "low"): (b, f) for b, f, n, _ in calls}
@@ -394,7 +430,9 @@ def test_dac_losses_match_their_references():
     gaussian = _gaussian_at(out, option, low["action"])
     policy = _clip_objective(gaussian, low["old_log_prob"], low["advantage"])
     value = (out.values[rows, option] - low["return"]).pow(2).mean()
-    torch.testing.assert_close(_loss_of(agent, low_loss, low), policy + 0.5 * value)
+    entropy = (0.5 + 0.5 * math.log(2 * math.pi) + out.std[option].log()).sum(-1).mean()
+    expected = policy + 0.5 * value - 0.05 * entropy
+    torch.testing.assert_close(_loss_of(agent, low_loss, low), expected)
 
 
 def test_option_critic_update_matches_its_reference():
@@ -431,7 +469,7 @@ def test_option_critic_update_matches_its_reference():
     )
     captured = []
     agent._clip_and_step = captured.append  # keep the loss, take no step
-    agent._update(store)
+    agent._update_once(store)
     (loss,) = captured
     torch.testing.assert_close(loss, expected)
     params = list(agent.net.parameters())

@@ -132,9 +132,6 @@ class OptionCritic(OptionBaseline):
         )
         return stats
 
-    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        return dict(zip(STAT_NAMES, self._update_once(batch).tolist(), strict=True))
-
     def _update_once(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """One A2C step on a 5-step rollout, then the target sync when it is due."""
         c = self.config
