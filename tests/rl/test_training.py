@@ -189,7 +189,10 @@ def _unfinished(run):
     return steps
 
 
-@pytest.mark.parametrize("algo", ["sa", pytest.param("ppo", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "algo",
+    ["sa", "dac", *(pytest.param(a, marks=pytest.mark.slow) for a in ("ppo", "ppoc", "ahp"))],
+)
 def test_sigkill_and_resume_is_bit_identical(tmp_path, algo, small_config, reference_runs):
     """Killed (SIGKILL) at random moments with a checkpoint every 2 updates, then resumed:
     each resume starts from the last checkpoint and the end is the uninterrupted run."""
