@@ -378,7 +378,7 @@ def test_latex_and_csv_tables(table_runs, tmp_path):
 def test_table_counts_upside_down_runs(table_runs):
     final = final_returns(table_runs, at=100, upside_down=False)
     cheetah = final["env"] == "HalfCheetah-v5"
-    shares = {"ppo": [0.9, 0.2], "sa": [0.51], "dac": [0.5, 0.0]}  # 0.5 is not > 0.5
+    shares = {"ppo": [0.9, 0.05], "sa": [0.11], "dac": [0.1, 0.0]}  # 0.1 is not > 0.1
     for algo, values in shares.items():
         final.loc[cheetah & (final["algo"] == algo), "upside_down_share"] = values
     text = results_table(final)
@@ -546,7 +546,7 @@ def test_upside_down_share_of_a_pinned_torso(trained, monkeypatch, angle, share)
     _pin_pitch(monkeypatch, angle)
     result = upside_down_share(trained["hc"], episodes=1)
     assert result["share"] == share and result["steps"] == 1000
-    assert result["upside_down"] is (share > 0.5)
+    assert result["upside_down"] is (share > 0.1)
     assert result["upside_down_steps"] == int(share * 1000)
 
 

@@ -204,7 +204,7 @@ def table_command(
         bool,
         typer.Option(
             help="For HalfCheetah runs, evaluate the agent at --at and flag runs that spend "
-            "more than half of it upside down (other envs are skipped)."
+            "more than 10 % of it upside down (other envs are skipped)."
         ),
     ] = True,
     upside_down_episodes: Annotated[

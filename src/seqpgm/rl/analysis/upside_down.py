@@ -21,8 +21,11 @@ from seqpgm.errors import DataError, InputError
 
 __all__ = ["UPSIDE_DOWN_FLAG", "is_half_cheetah", "upside_down_share"]
 
-UPSIDE_DOWN_FLAG = 0.5
-"""A run is flagged "upside down" when more than this share of its evaluation steps is."""
+UPSIDE_DOWN_FLAG = 0.1
+"""A run is flagged "upside down" when more than this share of its evaluation steps is. An
+upright runner spends none (PPO at 1M steps: 0.0 over 3 episodes); a policy that flips over
+during its episodes spends much more (SA, seed 0, 1M steps: 0.41, return ≈ 1000), but rarely
+all of it, so the flag is not "more than half"."""
 
 _SNAPSHOT = re.compile(r"step_(\d+)\.pt")
 
