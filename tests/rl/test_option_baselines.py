@@ -17,6 +17,9 @@ from tests.rl.chain import CHAIN, CHAIN_TERMINATING
 BASELINES = [OptionCritic, PPOC, AHP, DAC]
 IDS = [cls.algo_name for cls in BASELINES]
 K = 4  # options; the start token is K
+# option values far apart: the returns of Q_O(s, o) and of Σ π̂ Q_O then differ clearly (the
+# initial heads give values ≈ 1e-3, where swapped targets would go unnoticed)
+Q_DISTINCT = [1.0, -2.0, 3.0, 0.5]
 
 
 def _agent(cls, env=CHAIN, num_envs=1, **hparams):
@@ -307,7 +310,7 @@ def _perturbed(agent):
 
 def test_ppoc_loss_matches_its_reference():
     agent = _agent(PPOC, CHAIN_TERMINATING, entropy_coef=0.05)
-    _set(agent, beta=0.4)
+    _set(agent, beta=0.4, q=Q_DISTINCT)
     store, calls = _captured_batches(agent)
     ((batch, loss_fn, _, _),) = calls
     advantages, returns = gae(
@@ -345,7 +348,7 @@ def test_ppoc_loss_matches_its_reference():
 
 def test_ahp_loss_matches_its_reference():
     agent = _agent(AHP, CHAIN_TERMINATING, entropy_coef=0.05)
-    _set(agent, beta=0.4)
+    _set(agent, beta=0.4, q=Q_DISTINCT)
     store, calls = _captured_batches(agent)
     ((batch, loss_fn, _, _),) = calls
     _, returns = gae(
@@ -376,7 +379,7 @@ def test_ahp_loss_matches_its_reference():
 
 def test_dac_runs_both_mdps_five_epochs_each_in_random_order_with_their_own_targets():
     agent = _agent(DAC, CHAIN_TERMINATING, epochs=5)
-    _set(agent, beta=0.4)
+    _set(agent, beta=0.4, q=Q_DISTINCT)
     orders = []
     for _ in range(8):
         store, calls = _captured_batches(agent)
@@ -393,6 +396,7 @@ def test_dac_runs_both_mdps_five_epochs_each_in_random_order_with_their_own_targ
             0.99,
             0.95,
         )
+        assert (high_ret - low_ret).abs().max() > 0.1  # the two targets are told apart
         torch.testing.assert_close(batches["high"]["return"], high_ret.reshape(-1))
         torch.testing.assert_close(batches["low"]["return"], low_ret.reshape(-1))
         torch.testing.assert_close(
@@ -406,7 +410,7 @@ def test_dac_runs_both_mdps_five_epochs_each_in_random_order_with_their_own_targ
 
 def test_dac_losses_match_their_references():
     agent = _agent(DAC, CHAIN_TERMINATING, entropy_coef=0.05)
-    _set(agent, beta=0.4)
+    _set(agent, beta=0.4, q=Q_DISTINCT)
     _, calls = _captured_batches(agent)
     batches = {("high" if "skill_policy_loss" in n else "low"): (b, f) for b, f, n, _ in calls}
     _perturbed(agent)
