@@ -22,6 +22,9 @@ TrainConfig, train, evaluate, load_run, Run
     Training runs (run directory, checkpoints, resume) and their evaluation.
 binary_metrics, grouped_metrics
     Accuracy, precision, recall and F1 with 'up' positive.
+SectorMRFHead, sector_assignment
+    The intra-clique predictor of §5.2.2: a sector MRF over per-stock unary features, learned
+    by the latent structural SVM and solved in closed form over all steps at once.
 
 Every name is imported on first use: pandas, scipy and torch load only when needed.
 """
@@ -56,6 +59,7 @@ if TYPE_CHECKING:
     )
     from seqpgm.market.metrics import binary_metrics, grouped_metrics
     from seqpgm.market.models import ALSTM, DARNN, LSTM, build_model
+    from seqpgm.market.mrf_head import SectorMRFHead, sector_assignment
     from seqpgm.market.synthetic import (
         PlantedStructure,
         SyntheticMarket,
@@ -78,6 +82,7 @@ __all__ = [
     "Problem",
     "Run",
     "Scaler",
+    "SectorMRFHead",
     "Sectors",
     "SyntheticMarket",
     "TrainConfig",
@@ -93,6 +98,7 @@ __all__ = [
     "make_dataset",
     "make_panel",
     "read_sectors",
+    "sector_assignment",
     "synthesize",
     "train",
     "validate_bars",
@@ -124,6 +130,7 @@ _DEFINED_IN = {
     ),
     **dict.fromkeys(["binary_metrics", "grouped_metrics"], "seqpgm.market.metrics"),
     **dict.fromkeys(["ALSTM", "DARNN", "LSTM", "build_model"], "seqpgm.market.models"),
+    **dict.fromkeys(["SectorMRFHead", "sector_assignment"], "seqpgm.market.mrf_head"),
     **dict.fromkeys(
         ["PlantedStructure", "SyntheticMarket", "synthesize", "write_synthetic"],
         "seqpgm.market.synthetic",

@@ -14,8 +14,15 @@ map_inference, available_backends, exhaustive_map
 LatentSSVM, EnvelopeSSVM
     Learners (scikit-learn contract): the latent structural SVM of §4.3 and the Gould-2015
     structural SVM baseline.
+SeparableBatch, separable_map, separable_energy, SeparableMap
+    Many separable MRFs (disjoint cliques, no pairwise terms) as flat arrays, and their exact
+    MAP in closed form in one vectorised call (the sector MRF of ch. 5 over all time steps).
+SeparableLatentSSVM
+    The latent structural SVM of §4.3 for such batches, with unaries linear in node features
+    and one shared envelope or one per envelope id.
 
-Modules import in one direction: envelope → _cliques → inference → model → learning.
+Modules import in one direction: envelope → _cliques → separable → inference → model →
+learning → separable_learning.
 ConvergenceWarning
     What the learners warn with when they stop at an iteration cap.
 save_boards, save_envelopes
@@ -27,6 +34,8 @@ from seqpgm.mrf.inference import MapResult, available_backends, exhaustive_map, 
 from seqpgm.mrf.learning import ConvergenceWarning, EnvelopeSSVM, LatentSSVM
 from seqpgm.mrf.model import BinaryMRF
 from seqpgm.mrf.plots import save_boards, save_envelopes
+from seqpgm.mrf.separable import SeparableBatch, SeparableMap, separable_energy, separable_map
+from seqpgm.mrf.separable_learning import SeparableLatentSSVM
 
 __all__ = [
     "BinaryMRF",
@@ -35,9 +44,14 @@ __all__ = [
     "LatentSSVM",
     "LowerLinearEnvelope",
     "MapResult",
+    "SeparableBatch",
+    "SeparableLatentSSVM",
+    "SeparableMap",
     "available_backends",
     "exhaustive_map",
     "map_inference",
     "save_boards",
     "save_envelopes",
+    "separable_energy",
+    "separable_map",
 ]

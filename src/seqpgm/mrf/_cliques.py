@@ -2,7 +2,7 @@
 
 The modules of :mod:`seqpgm.mrf` import in one direction only::
 
-    envelope → _cliques → inference → model → learning
+    envelope → _cliques, separable → inference → model → learning → separable_learning
 
 This module holds what inference and the model both need: :class:`CliqueIndex` (the flat clique
 arrays of one MRF structure), :class:`CliqueEnvelopes` (the one place that tells a shared

@@ -36,6 +36,7 @@ from seqpgm.mrf._cliques import (
     energy,
 )
 from seqpgm.mrf.envelope import LowerLinearEnvelope
+from seqpgm.mrf.separable import solve_lines
 
 if TYPE_CHECKING:
     from scipy.sparse import csr_matrix
@@ -406,20 +407,26 @@ def _solve_separable(
 
     Because ψ is a minimum of lines, ``min_y Σ_i d_i y_i + ψ(W_c(y))`` equals
     ``min_k b_k + Σ_{i∈c} min(0, d_i + a_k·w_i)`` with ``d_i = U[i, 1] − U[i, 0]``: for a fixed
-    line the problem is separable over the nodes. O(Σ_c |c|·K) array operations, no graph.
+    line the problem is separable over the nodes (:mod:`seqpgm.mrf.separable`, which solves
+    batches of such MRFs). O(Σ_c |c|·K) array operations, no graph; nodes in no clique take
+    the label of their cheaper unary.
     """
     d = unary[:, 1] - unary[:, 0]
     labels = (d < 0).astype(np.int8)
     if lines is None:
         return labels
     index = mrf.clique_index
-    members, weights, rows = index.members, index.weights, lines.rows(index.clique)
-    # per member and line: the node's best contribution if that line is the active one
-    gain = np.minimum(0.0, d[members, None] + weights[:, None] * lines.slopes[rows])
-    value = np.add.reduceat(gain, index.starts, axis=0) + lines.intercepts
-    line = np.argmin(value, axis=1)
-    chosen = lines.slopes[rows, line[index.clique]]
-    labels[members] = (d[members] + weights * chosen < 0).astype(np.int8)
+    clique_row = None if lines.shared is not None else np.arange(index.n_cliques)
+    solved = solve_lines(
+        d[index.members],
+        index.weights,
+        index.clique,
+        index.n_cliques,
+        lines.slopes,
+        lines.intercepts,
+        clique_row,
+    )
+    labels[index.members] = solved.labels
     return labels
 
 

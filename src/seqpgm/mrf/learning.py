@@ -37,7 +37,13 @@ from seqpgm.mrf.envelope import LowerLinearEnvelope
 from seqpgm.mrf.model import BinaryMRF
 from seqpgm.mrf.qp import LinearConstraints, QPSolver, solve_svm_qp
 
-__all__ = ["ConvergenceWarning", "EnvelopeSSVM", "LatentSSVM", "latent_envelope"]
+__all__ = [
+    "ConvergenceWarning",
+    "EnvelopeSSVM",
+    "LatentSSVM",
+    "initial_envelope_theta",
+    "latent_envelope",
+]
 
 
 class ConvergenceWarning(UserWarning):
@@ -78,7 +84,40 @@ class _Estimator:
         return f"{type(self).__name__}({args})"
 
 
-class _EnvelopeLearner(_Estimator):
+class _CuttingPlaneLearner(_Estimator):
+    """History records and the convergence warning of every cutting-plane learner."""
+
+    verbose: bool
+    tol: float
+    history_: list[dict[str, float]]
+
+    def _recorder(
+        self, history: list[dict[str, float]], started: float, outer: int
+    ) -> Callable[[dict[str, float]], None]:
+        def record(entry: dict[str, float]) -> None:
+            entry = {"outer": outer, **entry, "seconds": time.perf_counter() - started}
+            history.append(entry)
+            if self.verbose:
+                print(
+                    f"outer {outer} iteration {entry['iteration']}: objective "
+                    f"{entry['objective']:.6g} violation {entry['violation']:.3g} "
+                    f"lines {entry['active_lines']}"
+                )
+
+        return record
+
+    def _warn_not_converged(self, reason: str) -> None:
+        violation = self.history_[-1]["violation"] if self.history_ else float("nan")
+        warnings.warn(
+            f"{type(self).__name__} did not converge: {reason} (last cut violated by "
+            f"{violation:.3g} beyond ξ, tol = {self.tol:g}); the fitted θ is the best found. "
+            "Raise the iteration cap or tol.",
+            ConvergenceWarning,
+            stacklevel=3,
+        )
+
+
+class _EnvelopeLearner(_CuttingPlaneLearner):
     """predict / score shared by the learners; subclasses define how θ labels one MRF."""
 
     learn_pairwise: bool
@@ -134,21 +173,6 @@ class _EnvelopeLearner(_Estimator):
             [self._joint_feature(m, y, theta) for m, y in zip(mrfs, labels, strict=True)]
         )
 
-    def _recorder(
-        self, history: list[dict[str, float]], started: float, outer: int
-    ) -> Callable[[dict[str, float]], None]:
-        def record(entry: dict[str, float]) -> None:
-            entry = {"outer": outer, **entry, "seconds": time.perf_counter() - started}
-            history.append(entry)
-            if self.verbose:
-                print(
-                    f"outer {outer} iteration {entry['iteration']}: objective "
-                    f"{entry['objective']:.6g} violation {entry['violation']:.3g} "
-                    f"lines {entry['active_lines']}"
-                )
-
-        return record
-
     def _fitted_theta(self) -> NDArray[np.float64]:
         if not hasattr(self, "theta_"):
             raise NotFittedError(
@@ -160,16 +184,6 @@ class _EnvelopeLearner(_Estimator):
                 f"{', '.join(changed)} changed since fit; call fit again before predicting"
             )
         return self.theta_ if self.learn_pairwise else self.theta_[:-1]
-
-    def _warn_not_converged(self, reason: str) -> None:
-        violation = self.history_[-1]["violation"] if self.history_ else float("nan")
-        warnings.warn(
-            f"{type(self).__name__} did not converge: {reason} (last cut violated by "
-            f"{violation:.3g} beyond ξ, tol = {self.tol:g}); the fitted θ is the best found. "
-            "Raise the iteration cap or tol.",
-            ConvergenceWarning,
-            stacklevel=3,
-        )
 
     def predict(self, mrfs: Sequence[BinaryMRF]) -> list[NDArray[np.int8]]:
         """MAP labels of each MRF under the learned parameters.
@@ -316,13 +330,135 @@ def latent_envelope(theta_h: ArrayLike) -> LowerLinearEnvelope:
     )
 
 
+def initial_envelope_theta(
+    values: NDArray[np.float64], n_lines: int, rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """Algorithm 5: θ^H of lines through sample points below the previous line, one per gap 1/K.
+
+    Parameters
+    ----------
+    values : ndarray, shape (V,)
+        The distinct ground-truth clique values W_c, increasing.
+    n_lines : int
+        K.
+    rng : numpy Generator
+        Draws a_1 ~ U(0, 10⁶) and each sample point's height.
+
+    Returns
+    -------
+    ndarray, shape (2K − 1,)
+        θ^H (eq. 4.24) before projection onto Aθ ≥ ε.
+    """
+    gap = 1.0 / n_lines
+    slopes, intercepts = [rng.uniform(0.0, 1e6)], [0.0]
+    point = (0.0, 0.0)
+    while len(slopes) < n_lines:
+        # the next value more than one gap beyond the last sample point (values increase)
+        beyond = np.flatnonzero(values - point[0] > gap)
+        if not beyond.size:
+            break
+        w = float(values[beyond[0]])
+        upper = slopes[-1] * w + intercepts[-1]
+        height = rng.uniform(upper - 0.5, upper)
+        slope = (height - point[1]) / (w - point[0])
+        slopes.append(slope)
+        intercepts.append(point[1] - slope * point[0])
+        point = (w, float(height))
+    while len(slopes) < n_lines:  # the remaining lines repeat the last one
+        slopes.append(slopes[-1])
+        intercepts.append(intercepts[-1])
+    return LowerLinearEnvelope(slopes, intercepts).theta
+
+
 def _complete_latent(theta_h: NDArray[np.float64], values: NDArray[np.float64]) -> NDArray[np.int8]:
     """Eq. 4.28 per line in θ's own order: z_k = 1 iff Δa_k·W + Δb_k < 0, shape (C, K − 1)."""
     k = (theta_h.size + 1) // 2
     return (np.multiply.outer(values, theta_h[1:k]) + theta_h[k:] < 0).astype(np.int8)
 
 
-class LatentSSVM(_EnvelopeLearner):
+class _LatentCCCP(_CuttingPlaneLearner):
+    """The CCCP loop of Algorithms 3/4 around the one-slack inner SVM, for any latent model.
+
+    A subclass defines the model through ``_initial_theta(data, labels)``,
+    ``_truth_features(θ, data, labels)`` (ψ(y*, z*) with z* completed under θ, eq. 4.33),
+    ``_most_violated(θ, data, labels)`` (features and margins of the loss-augmented MAP),
+    ``_n_features``, ``_constraints``, ``_project`` and ``_active_lines(θ)``; ``data`` and
+    ``labels`` are passed through untouched (lists of MRFs, or one batch of separable MRFs).
+    """
+
+    C: float
+    max_outer: int
+    max_inner: int
+    qp_solver: QPSolver | None
+
+    def _cccp(
+        self,
+        data: Any,
+        labels: Any,
+        history: list[dict[str, float]],
+        started: float,
+    ) -> tuple[NDArray[np.float64], int, int, str | None]:
+        """Algorithm 3's CCCP loop: θ, outer and inner iterations, why it did not converge."""
+        theta = self._initial_theta(data, labels)
+        n_inner = 0
+        outer = 0
+        best_objective = np.inf
+        cut_short = f"its inner loop stopped at max_inner = {self.max_inner} iterations"
+        for outer in range(1, self.max_outer + 1):
+            # CCCP step 1: impute z* for the ground truth under the current θ (eq. 4.33).
+            truth = self._truth_features(theta, data, labels)
+            problem = _Problem(
+                n_features=self._n_features(),
+                constraints=self._constraints(),
+                truth_features=truth,
+                most_violated=lambda th: self._most_violated(th, data, labels),
+                project=self._project,
+                describe=self._active_lines,
+            )
+
+            # CCCP step 2: the structural SVM of eq. 4.34 with z* fixed.
+            new_theta, _, iterations, inner_converged = _cutting_plane(
+                problem,
+                self.C,
+                self.max_inner,
+                self.tol,
+                self.qp_solver,
+                self._recorder(history, started, outer),
+            )
+            n_inner += iterations
+            # The latent objective (eq. 4.32) at the new θ, with z* completed under it.
+            objective = self._latent_objective(new_theta, data, labels)
+            history[-1]["latent_objective"] = objective
+            unchanged = np.allclose(
+                new_theta, theta, rtol=0.0, atol=self.tol * (1.0 + np.abs(new_theta).max())
+            )
+            if objective > best_objective:
+                # CCCP decreases the objective; a rise means the inner solve stalled. An inner
+                # loop stops within tol of the loss, so its objective is only known to C·tol: a
+                # rise within that is CCCP at rest, not a failure.
+                if objective - best_objective <= self.C * self.tol:
+                    reason = None if inner_converged else f"at outer iteration {outer} {cut_short}"
+                    return theta, outer, n_inner, reason
+                stop = "" if inner_converged else f"; {cut_short}"
+                return theta, outer, n_inner, f"the latent objective rose at outer {outer}{stop}"
+            stalled = best_objective - objective <= self.tol * max(1.0, abs(objective))
+            theta, best_objective = new_theta, objective
+            if unchanged or stalled:
+                # an inner loop cut short by max_inner can leave θ "unchanged" without a solution
+                reason = None if inner_converged else f"at outer iteration {outer} {cut_short}"
+                return theta, outer, n_inner, reason
+        return theta, outer, n_inner, f"it stopped at max_outer = {self.max_outer} CCCP iterations"
+
+    def _latent_objective(self, theta: NDArray[np.float64], data: Any, labels: Any) -> float:
+        """½‖θ‖² + C·max(0, mean_n Δ_n − E(ŷ_n) + min_z E(y_n, z)) (eq. 4.32, one slack)."""
+        features, losses = self._most_violated(theta, data, labels)
+        gradient = (features - self._truth_features(theta, data, labels)).mean(axis=0)
+        return 0.5 * float(theta @ theta) + self.C * max(
+            0.0, float(losses.mean() - gradient @ theta)
+        )
+
+
+class LatentSSVM(_LatentCCCP, _EnvelopeLearner):
     """Latent structural SVM for lower linear envelope MRFs (thesis §4.3, Algorithms 3-5).
 
     Parameters
@@ -474,30 +610,18 @@ class LatentSSVM(_EnvelopeLearner):
         return model.map(envelope, loss_augment=loss_augment).labels
 
     def _initial_theta(self, mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]) -> NDArray:
-        """Algorithm 5: lines through sample points below the previous line, one per gap 1/K."""
+        """Algorithm 5 on the ground truth's clique values; θ^unary (and θ^pairwise) start at 1."""
         rng = np.random.default_rng(self.random_state)
         values = np.unique(
             np.concatenate([m.clique_index.values(y) for m, y in zip(mrfs, labels, strict=True)])
         )
-        gap = 1.0 / self.n_lines
-        slopes, intercepts = [rng.uniform(0.0, 1e6)], [0.0]
-        point = (0.0, 0.0)
-        for w in values:
-            if len(slopes) == self.n_lines:
-                break
-            if w - point[0] > gap:
-                upper = slopes[-1] * w + intercepts[-1]
-                height = rng.uniform(upper - 0.5, upper)
-                slope = (height - point[1]) / (w - point[0])
-                slopes.append(slope)
-                intercepts.append(point[1] - slope * point[0])
-                point = (float(w), float(height))
-        while len(slopes) < self.n_lines:  # the remaining lines repeat the last one
-            slopes.append(slopes[-1])
-            intercepts.append(intercepts[-1])
-        theta_h = LowerLinearEnvelope(slopes, intercepts).theta
+        theta_h = initial_envelope_theta(values, self.n_lines, rng)
         theta = np.concatenate([theta_h, [1.0], [1.0] if self.learn_pairwise else []])
         return self._project(theta)
+
+    def _active_lines(self, theta: NDArray[np.float64]) -> int:
+        """Active lines of the envelope that θ gives, for the history."""
+        return latent_envelope(self._split(theta)[0]).n_active
 
     # -- estimator API ------------------------------------------------------------------------
     def fit(self, mrfs: Sequence[BinaryMRF], labels: Sequence[ArrayLike]) -> LatentSSVM:
@@ -536,69 +660,6 @@ class LatentSSVM(_EnvelopeLearner):
         if reason is not None:
             self._warn_not_converged(reason)
         return self
-
-    def _cccp(
-        self,
-        mrf_list: list[BinaryMRF],
-        label_list: list[NDArray[np.int8]],
-        history: list[dict[str, float]],
-        started: float,
-    ) -> tuple[NDArray[np.float64], int, int, str | None]:
-        """Algorithm 3's CCCP loop: θ, outer and inner iterations, why it did not converge."""
-        theta = self._initial_theta(mrf_list, label_list)
-        n_inner = 0
-        outer = 0
-        best_objective = np.inf
-        cut_short = f"its inner loop stopped at max_inner = {self.max_inner} iterations"
-        for outer in range(1, self.max_outer + 1):
-            # CCCP step 1: impute z* for the ground truth under the current θ (eq. 4.33).
-            truth = self._truth_features(theta, mrf_list, label_list)
-            problem = _Problem(
-                n_features=self._n_features(),
-                constraints=self._constraints(),
-                truth_features=truth,
-                most_violated=lambda th: self._most_violated(th, mrf_list, label_list),
-                project=self._project,
-                describe=lambda th: latent_envelope(self._split(th)[0]).n_active,
-            )
-
-            # CCCP step 2: the structural SVM of eq. 4.34 with z* fixed.
-            new_theta, _, iterations, inner_converged = _cutting_plane(
-                problem,
-                self.C,
-                self.max_inner,
-                self.tol,
-                self.qp_solver,
-                self._recorder(history, started, outer),
-            )
-            n_inner += iterations
-            # The latent objective (eq. 4.32) at the new θ, with z* completed under it.
-            objective = self._latent_objective(new_theta, mrf_list, label_list)
-            history[-1]["latent_objective"] = objective
-            unchanged = np.allclose(
-                new_theta, theta, rtol=0.0, atol=self.tol * (1.0 + np.abs(new_theta).max())
-            )
-            if objective > best_objective:
-                # CCCP decreases the objective; a rise means the inner solve stalled
-                stop = "" if inner_converged else f"; {cut_short}"
-                return theta, outer, n_inner, f"the latent objective rose at outer {outer}{stop}"
-            stalled = best_objective - objective <= self.tol * max(1.0, abs(objective))
-            theta, best_objective = new_theta, objective
-            if unchanged or stalled:
-                # an inner loop cut short by max_inner can leave θ "unchanged" without a solution
-                reason = None if inner_converged else f"at outer iteration {outer} {cut_short}"
-                return theta, outer, n_inner, reason
-        return theta, outer, n_inner, f"it stopped at max_outer = {self.max_outer} CCCP iterations"
-
-    def _latent_objective(
-        self, theta: NDArray[np.float64], mrfs: list[BinaryMRF], labels: list[NDArray[np.int8]]
-    ) -> float:
-        """½‖θ‖² + C·max(0, mean_n Δ_n − E(ŷ_n) + min_z E(y_n, z)) (eq. 4.32, one slack)."""
-        features, losses = self._most_violated(theta, mrfs, labels)
-        gradient = (features - self._truth_features(theta, mrfs, labels)).mean(axis=0)
-        return 0.5 * float(theta @ theta) + self.C * max(
-            0.0, float(losses.mean() - gradient @ theta)
-        )
 
 
 # -- Gould 2015 --------------------------------------------------------------------------------
