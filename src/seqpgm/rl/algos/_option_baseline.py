@@ -26,7 +26,17 @@ from seqpgm.rl.algos.options import HierarchicalAlgorithm
 from seqpgm.rl.option_losses import mixture_probabilities
 from seqpgm.rl.option_nets import NumpyOptionOutputs, OptionNet, OptionOutputs, option_sampler
 
-__all__ = ["OptionBaseline", "OptionBaselineConfig"]
+__all__ = ["OPTION_FIELDS", "OptionBaseline", "OptionBaselineConfig"]
+
+OPTION_FIELDS = {
+    "obs": "obs",
+    "action": "action",
+    "option": "option",
+    "prev_option": "prev_option",
+    "termination": "termination",
+    "old_log_prob": "log_prob",
+}
+"""What a one-critic option update takes from the rollout: batch name → rollout field."""
 
 
 @dataclass

@@ -38,6 +38,7 @@ from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.rl.algos._epochs import run_epochs
 from seqpgm.rl.algos._noise import NoiseStream, RolloutNoise
 from seqpgm.rl.algos._params import FlatParameters
+from seqpgm.rl.losses import gae, normalize_advantages
 from seqpgm.rl.normalize import RunningNormalizer
 
 __all__ = ["OnPolicyAlgorithm", "OnPolicyConfig", "RolloutLogger"]
@@ -284,6 +285,31 @@ class OnPolicyAlgorithm:
     def _categorical_sample(self, logits: torch.Tensor) -> torch.Tensor:
         probs = logits.softmax(-1)
         return torch.multinomial(probs, 1, generator=self.predict_generator).squeeze(-1)
+
+    def _gae_batch(
+        self, batch: dict[str, torch.Tensor], fields: dict[str, str]
+    ) -> dict[str, torch.Tensor]:
+        """The flat batch of a one-critic PPO update: GAE on ``batch["value"]`` (bootstrapped
+        with ``batch["last_value"]``), the rollout ``fields`` flattened to (T·N, …) under their
+        batch names (batch name → rollout field), ``"advantage"`` normalised over the batch and
+        ``"return"`` (advantage + value, the critic's target)."""
+        c = self.config
+        advantages, returns = gae(
+            batch["reward"],
+            batch["value"],
+            batch["done"],
+            batch["last_value"],
+            c.gamma,
+            c.gae_lambda,
+        )
+        size = advantages.numel()
+        flat = {
+            name: batch[field].reshape(size, *batch[field].shape[2:])
+            for name, field in fields.items()
+        }
+        flat["advantage"] = normalize_advantages(advantages.reshape(size))
+        flat["return"] = returns.reshape(size)
+        return flat
 
     def _train_epochs(
         self,

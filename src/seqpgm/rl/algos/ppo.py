@@ -9,7 +9,7 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm.rl.algos.base import OnPolicyAlgorithm, OnPolicyConfig
-from seqpgm.rl.losses import gae, normalize_advantages, ppo_clip_loss
+from seqpgm.rl.losses import ppo_clip_loss
 from seqpgm.rl.nets import ActorCritic, actor_sampler, gaussian_entropy, gaussian_log_prob
 
 __all__ = ["PPO"]
@@ -57,24 +57,8 @@ class PPO(OnPolicyAlgorithm):
         return self.net.value(obs)
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        config = self.config
-        advantages, returns = gae(
-            batch["reward"],
-            batch["value"],
-            batch["done"],
-            batch["last_value"],
-            config.gamma,
-            config.gae_lambda,
-        )
-        size = advantages.numel()
-        flat = {
-            "obs": batch["obs"].reshape(size, -1),
-            "action": batch["action"].reshape(size, -1),
-            "old_log_prob": batch["log_prob"].reshape(size),
-            "advantage": normalize_advantages(advantages.reshape(size)),
-            "return": returns.reshape(size),
-        }
-        return self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+        fields = {"obs": "obs", "action": "action", "old_log_prob": "log_prob"}
+        return self._train_epochs(self._gae_batch(batch, fields), self._minibatch_loss, STAT_NAMES)
 
     def _minibatch_loss(
         self, minibatch: dict[str, torch.Tensor]

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from seqpgm.rl.algos._option_baseline import OptionBaseline, OptionBaselineConfig
+from seqpgm.rl.algos._option_baseline import OPTION_FIELDS, OptionBaseline, OptionBaselineConfig
 from seqpgm.rl.algos.base import OnPolicyConfig
-from seqpgm.rl.losses import gae, normalize_advantages, ppo_clip_loss
+from seqpgm.rl.losses import ppo_clip_loss
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
 from seqpgm.rl.option_losses import termination_loss
 
@@ -76,26 +76,7 @@ class PPOC(OptionBaseline):
         return self._mixture_value(obs, env_index)
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        c = self.config
-        advantages, returns = gae(
-            batch["reward"],
-            batch["value"],
-            batch["done"],
-            batch["last_value"],
-            c.gamma,
-            c.gae_lambda,
-        )
-        size = advantages.numel()
-        flat = {
-            "obs": batch["obs"].reshape(size, -1),
-            "action": batch["action"].reshape(size, -1),
-            "option": batch["option"].reshape(size),
-            "prev_option": batch["prev_option"].reshape(size),
-            "termination": batch["termination"].reshape(size),
-            "old_log_prob": batch["log_prob"].reshape(size),
-            "advantage": normalize_advantages(advantages.reshape(size)),
-            "return": returns.reshape(size),
-        }
+        flat = self._gae_batch(batch, OPTION_FIELDS)
         return self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
 
     def _minibatch_loss(

@@ -51,7 +51,8 @@ def final_returns(
         ``steps_reached``, ``reached`` (``steps_reached ≥ at``: a run that has not is kept,
         flagged False, with the mean of what it has), ``final_return`` (NaN when no episode
         finished by ``at``), ``episodes`` (how many episodes that mean is over), and
-        ``upside_down_share``, ``upside_down`` (share > ``UPSIDE_DOWN_FLAG``, 0.1), ``upside_down_checkpoint``,
+        ``upside_down_share``, ``upside_down`` (share > ``UPSIDE_DOWN_FLAG``, 0.1),
+        ``upside_down_checkpoint``,
         ``upside_down_step`` (the agent file used and its step): NaN / NA / "" / -1 where
         the check did not run.
 
