@@ -174,6 +174,69 @@ def test_predict_chooses_new_options_as_acting_does(cls):
     agent.close()
 
 
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_deterministic_predict_ends_the_options_whose_beta_is_above_one_half(cls):
+    agent = _agent(cls)
+    _set(agent, beta=[0.9, 0.1, 0.5, 0.7], option_probs=[1e-6, 1e-6, 1 - 2e-6, 1e-6])
+    _set(agent, q=[0.0, 0.0, 1.0, 0.0])  # option 2 is the best for π_O and for Q_O
+    previous = np.array([0, 1, 2, 3])
+    _, options = agent.predict(np.zeros((4, 3)), previous, deterministic=True)
+    # 0 and 3 end (β > ½) and restart at option 2; 1 continues; 2 ties at β = ½ and continues
+    np.testing.assert_array_equal(options, [2, 1, 2, 2])
+    _, kept = agent.predict(np.zeros((4, 3)), np.array([1, 1, 2, 2]), deterministic=True)
+    np.testing.assert_array_equal(kept, [1, 1, 2, 2])
+    agent.close()
+
+
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_predict_samples_from_its_own_generator(cls):
+    agent = _agent(cls)
+    _set(agent, beta=[0.9, 0.1, 0.5, 0.7], option_probs=[0.25] * 4)
+    obs, previous = np.zeros((300, 3)), np.tile([0, 1, 2, 3], 75)
+    draws = []
+    for global_seed in (1, 2):
+        agent.predict_generator.manual_seed(7)
+        torch.manual_seed(global_seed)  # the global stream plays no part
+        draws.append(agent.predict(obs, previous))
+    np.testing.assert_array_equal(draws[0][1], draws[1][1])
+    np.testing.assert_array_equal(draws[0][0], draws[1][0])
+    ended = draws[0][1] != previous
+    assert 0.2 < ended.mean() < 0.8  # options did end and continue: the draws mattered
+    # actions are sampled around the option's mean, not the mean itself
+    kept_options = np.full(300, 1)
+    _set(agent, beta=1e-6)
+    first, _ = agent.predict(obs, kept_options)
+    second, _ = agent.predict(obs, kept_options)
+    assert not np.array_equal(first, second)
+    agent.close()
+
+
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_the_termination_rate_counts_ends_among_steps_that_continue_an_episode(cls):
+    agent = (
+        _agent(cls, rollout_length=30, iteration_rollouts=1)
+        if cls is OptionCritic
+        else (_agent(cls, rollout_length=30))
+    )
+    _set(agent, beta=0.5)
+    stats = []
+    batches = []
+    original = agent._collect
+
+    def collect(length, logger):
+        batch = original(length, logger)
+        batches.append(batch)
+        return batch
+
+    agent._collect = collect
+    agent.learn(30, callback=lambda _, s: stats.append(s))
+    (batch,) = batches
+    continuing = batch["prev_option"] != K
+    expected = float(batch["termination"][continuing].mean())
+    assert 0.2 < expected < 0.8
+    assert stats[0]["termination_rate"] == pytest.approx(expected)
+
+
 # -- what the rollout stores --------------------------------------------------------------------
 def _outputs(agent, store):
     obs = store["obs"].reshape(-1, agent.obs_dim)
@@ -285,7 +348,7 @@ def _captured_batches(agent, length=24):
         return original(batch, loss, names, epochs)
 
     agent._train_epochs = capture
-    agent._update(store)
+    agent._last_stats = agent._update(store)
     return store, calls
 
 
@@ -386,6 +449,7 @@ def test_dac_runs_both_mdps_five_epochs_each_in_random_order_with_their_own_targ
         assert [epochs for *_, epochs in calls] == [5, 5]
         names = [names for _, _, names, _ in calls]
         orders.append("high" if "skill_policy_loss" in names[0] else "low")
+        assert agent._last_stats["high_first"] == float(orders[-1] == "high")
         batches = {("high" if "skill_policy_loss" in n else "low"): b for b, _, n, _ in calls}
         high_adv, high_ret, low_adv, low_ret = two_stream_gae(
             store["reward"],

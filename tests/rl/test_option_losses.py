@@ -141,3 +141,14 @@ def test_the_two_mdps_take_gae_on_their_own_values(lam):
     torch.testing.assert_close((low_adv, low_ret), reference(low))
     # each MDP's return is the target of its own value, never the other's
     assert not torch.allclose(high_ret, low_ret)
+
+
+def test_the_two_streams_bootstrap_each_env_from_its_own_last_value():
+    rewards = torch.tensor([[1.0, 2.0]])
+    dones = torch.zeros(1, 2)
+    zero = torch.zeros(1, 2)
+    high_adv, _, low_adv, _ = two_stream_gae(
+        rewards, dones, zero, zero, torch.tensor([10.0, 20.0]), 0.5, 0.9
+    )
+    torch.testing.assert_close(high_adv, torch.tensor([[6.0, 12.0]]))
+    torch.testing.assert_close(low_adv, torch.tensor([[6.0, 12.0]]))

@@ -158,6 +158,17 @@ class OptionBaseline(HierarchicalAlgorithm):
         action = mean if deterministic else self._normal_sample(mean, std)
         return option, action
 
+    def _termination_counts(self, batch: dict[str, torch.Tensor]) -> tuple[int, int]:
+        """(options ended, steps) over the rollout's steps that continue an episode."""
+        continuing = batch["prev_option"] != self.options.start_token
+        return int(batch["termination"][continuing].sum()), int(continuing.sum())
+
+    def _termination_rate(self, batch: dict[str, torch.Tensor]) -> float:
+        """Share of the rollout's steps that continue an episode at which the previous option
+        ended (the statistic ``termination_rate``; NaN where every step starts an episode)."""
+        ended, steps = self._termination_counts(batch)
+        return ended / steps if steps else float("nan")
+
     # -- shared pieces of the losses ------------------------------------------------------------
     def _mixture(self, out: OptionOutputs, previous: torch.Tensor) -> torch.Tensor:
         """π̂(· | s, o⁻) (eq. 2.6) for rows with previous options ``previous`` (B,)."""

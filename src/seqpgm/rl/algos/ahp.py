@@ -78,7 +78,8 @@ class AHP(OptionBaseline):
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         flat = self._gae_batch(batch, OPTION_FIELDS)
-        return self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+        stats = self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+        return {**stats, "termination_rate": self._termination_rate(batch)}
 
     def _minibatch_loss(
         self, minibatch: dict[str, torch.Tensor]

@@ -114,6 +114,7 @@ class DAC(OptionBaseline):
             loss, names = losses[MDPS[index]]
             stats.update(self._train_epochs(batches[MDPS[index]], loss, names, epochs=c.epochs))
         stats["high_first"] = float(order[0] == 0)
+        stats["termination_rate"] = self._termination_rate(batch)
         return stats
 
     def _high_loss(self, minibatch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:

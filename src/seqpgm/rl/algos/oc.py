@@ -39,7 +39,7 @@ from seqpgm.rl.option_nets import NumpyOptionOutputs, OptionOutputs
 
 __all__ = ["OptionCritic", "OptionCriticConfig"]
 
-STAT_NAMES = ("policy_loss", "termination_loss", "value_loss", "entropy", "termination_rate")
+STAT_NAMES = ("policy_loss", "termination_loss", "value_loss", "entropy")
 
 
 @dataclass
@@ -113,17 +113,20 @@ class OptionCritic(OptionBaseline):
         started = time.perf_counter()
         sums = torch.zeros(len(STAT_NAMES), dtype=torch.float64)
         collecting = 0.0
-        done = count = 0
+        done = count = ended = continuing = 0
         while done < total:
             length = min(c.rollout_length, total - done)
             before = time.perf_counter()
             batch = self._collect(length, logger)
             collecting += time.perf_counter() - before
             sums += self._update_once(batch)
+            ends, steps = self._termination_counts(batch)
+            ended, continuing = ended + ends, continuing + steps
             done, count = done + length, count + 1
         elapsed = time.perf_counter() - started
         stats = dict(zip(STAT_NAMES, (sums / count).tolist(), strict=True))
         stats.update(
+            termination_rate=ended / continuing if continuing else float("nan"),
             rollout_steps=total * self.num_envs,
             steps_per_second=total * self.num_envs / elapsed,
             rollout_seconds=collecting,
@@ -160,9 +163,7 @@ class OptionCritic(OptionBaseline):
         if syncs > self._target_syncs:
             self.target_net.load_state_dict(self.net.state_dict())
             self._target_syncs = syncs
-        ended = batch["termination"].reshape(size)[~at_start]
-        rate = ended.mean() if ended.numel() else torch.zeros(())
-        stats = torch.stack([policy_loss, term_loss, value_loss, entropy, rate])
+        stats = torch.stack([policy_loss, term_loss, value_loss, entropy])
         return stats.detach().double()
 
     # -- saving ---------------------------------------------------------------------------------

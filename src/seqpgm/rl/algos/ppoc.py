@@ -39,7 +39,6 @@ STAT_NAMES = (
     "entropy",
     "approx_kl",
     "clip_fraction",
-    "termination_rate",
 )
 
 
@@ -77,7 +76,8 @@ class PPOC(OptionBaseline):
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         flat = self._gae_batch(batch, OPTION_FIELDS)
-        return self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+        stats = self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+        return {**stats, "termination_rate": self._termination_rate(batch)}
 
     def _minibatch_loss(
         self, minibatch: dict[str, torch.Tensor]
@@ -112,7 +112,5 @@ class PPOC(OptionBaseline):
             - c.option_entropy_coef * option_entropy
             - c.entropy_coef * entropy
         )
-        ended = minibatch["termination"][~at_start]
-        rate = ended.mean() if ended.numel() else torch.zeros(())
         stats = [policy_loss, option_loss, term_loss, value_loss, option_entropy, entropy, kl]
-        return loss, torch.stack([*stats, clipped, rate]).detach()
+        return loss, torch.stack([*stats, clipped]).detach()
