@@ -3,12 +3,22 @@ stored options, each loss against a reference written from REFERENCE.md, DAC's t
 OC's target network."""
 
 import math
+import re
 
 import numpy as np
 import pytest
 import torch
 
-from seqpgm.rl.algos import AHP, DAC, PPOC, OptionCritic
+from seqpgm.errors import ConfigError
+from seqpgm.rl.algos import (
+    AHP,
+    DAC,
+    PPOC,
+    DACConfig,
+    OptionCritic,
+    OptionCriticConfig,
+    PPOCConfig,
+)
 from seqpgm.rl.losses import gae, normalize_advantages
 from seqpgm.rl.nets import gaussian_log_prob
 from seqpgm.rl.option_losses import two_stream_gae
@@ -571,3 +581,35 @@ def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
     agent.learn(4, reset_num_timesteps=False)  # 8 vector steps: synced after this update
     for name, value in agent.net.state_dict().items():
         assert torch.equal(agent.target_net.state_dict()[name], value), name
+
+
+# -- configuration -------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("cls", "key", "value", "fragment"),
+    [
+        (PPOC, "num_options", 0, "num_options must be a positive integer"),
+        (AHP, "num_options", True, "num_options must be a positive integer"),
+        (PPOC, "option_entropy_coef", -0.1, "option_entropy_coef must be a number ≥ 0"),
+        (PPOC, "termination_reg", float("nan"), "termination_reg must be a number ≥ 0"),
+        (DAC, "option_entropy_coef", "0.01", "option_entropy_coef must be a number ≥ 0"),
+        (OptionCritic, "epsilon", 1.5, "epsilon must be in [0, 1]"),
+        (OptionCritic, "epsilon", -0.1, "epsilon must be in [0, 1]"),
+        (OptionCritic, "termination_reg", -1, "termination_reg must be a number ≥ 0"),
+        (OptionCritic, "target_sync_steps", 0, "target_sync_steps must be a positive integer"),
+        (OptionCritic, "iteration_rollouts", 2.5, "iteration_rollouts must be a positive"),
+    ],
+)
+def test_bad_option_configs_are_config_errors(cls, key, value, fragment):
+    with pytest.raises(ConfigError, match=re.escape(fragment)):
+        cls(CHAIN, seed=0, **{key: value})
+
+
+def test_option_defaults_are_dacs():
+    assert PPOCConfig().option_entropy_coef == 0.01 and PPOCConfig().termination_reg == 0.01
+    assert DACConfig().epochs == 5 and DACConfig().option_entropy_coef == 0.01
+    oc = OptionCriticConfig()
+    assert (oc.rollout_length, oc.epsilon, oc.termination_reg) == (5, 0.1, 0.01)
+    assert (oc.entropy_coef, oc.target_sync_steps, oc.iteration_rollouts) == (0.01, 1000, 400)
+    for config in (PPOCConfig(), DACConfig(), oc):
+        assert config.num_options == 4 and config.activation == "tanh"
+    assert OptionCritic(CHAIN, seed=0, epsilon=0, termination_reg=0).config.epsilon == 0
