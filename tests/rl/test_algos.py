@@ -1,3 +1,5 @@
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -23,9 +25,17 @@ def algo(request):
 
 
 def test_learn_counts_steps_exactly(algo):
-    agent = algo(ENV, seed=0, **small(algo)).learn(300)
+    stats = []
+    started = time.perf_counter()
+    agent = algo(ENV, seed=0, **small(algo)).learn(300, callback=lambda _, s: stats.append(s))
+    elapsed = time.perf_counter() - started
     assert agent.num_timesteps == 300
     assert agent.num_updates == 3  # 128 + 128 + 44
+    assert [s["rollout_steps"] for s in stats] == [128, 128, 44]
+    # the timings split each update's wall time into rollout and update
+    spent = sum(s["rollout_seconds"] + s["update_seconds"] for s in stats)
+    assert all(s["rollout_seconds"] > 0 and s["update_seconds"] > 0 for s in stats)
+    assert spent <= elapsed
     agent.close()
 
 

@@ -187,12 +187,12 @@ def test_predict_chooses_new_options_as_acting_does(cls):
 @pytest.mark.parametrize("cls", BASELINES, ids=IDS)
 def test_deterministic_predict_ends_the_options_whose_beta_is_above_one_half(cls):
     agent = _agent(cls)
-    _set(agent, beta=[0.9, 0.1, 0.5, 0.7], option_probs=[1e-6, 1e-6, 1 - 2e-6, 1e-6])
-    _set(agent, q=[0.0, 0.0, 1.0, 0.0])  # option 2 is the best for π_O and for Q_O
+    _set(agent, beta=[0.9, 0.1, 0.5, 0.7], option_probs=[1e-6, 1 - 2e-6, 1e-6, 1e-6])
+    _set(agent, q=[0.0, 1.0, 0.0, 0.0])  # option 1 is the best for π_O and for Q_O
     previous = np.array([0, 1, 2, 3])
     _, options = agent.predict(np.zeros((4, 3)), previous, deterministic=True)
-    # 0 and 3 end (β > ½) and restart at option 2; 1 continues; 2 ties at β = ½ and continues
-    np.testing.assert_array_equal(options, [2, 1, 2, 2])
+    # 0 and 3 end (β > ½) and restart at option 1; 1 continues; 2 ties at β = ½ and continues
+    np.testing.assert_array_equal(options, [1, 1, 2, 1])
     _, kept = agent.predict(np.zeros((4, 3)), np.array([1, 1, 2, 2]), deterministic=True)
     np.testing.assert_array_equal(kept, [1, 1, 2, 2])
     agent.close()
