@@ -36,6 +36,10 @@ def test_learn_counts_steps_exactly(algo):
     spent = sum(s["rollout_seconds"] + s["update_seconds"] for s in stats)
     assert all(s["rollout_seconds"] > 0 and s["update_seconds"] > 0 for s in stats)
     assert spent <= elapsed
+    for s in stats:
+        assert s["rollout_seconds"] + s["update_seconds"] == pytest.approx(
+            s["rollout_steps"] / s["steps_per_second"], rel=0.05
+        )
     agent.close()
 
 

@@ -22,6 +22,7 @@ from seqpgm.rl.algos import (
 from seqpgm.rl.losses import gae, normalize_advantages
 from seqpgm.rl.nets import gaussian_log_prob
 from seqpgm.rl.option_losses import two_stream_gae
+from seqpgm.rl.option_nets import NumpyOptionOutputs
 from tests.rl.chain import CHAIN, CHAIN_TERMINATING
 
 BASELINES = [OptionCritic, PPOC, AHP, DAC]
@@ -518,6 +519,7 @@ def test_option_critic_update_matches_its_reference():
     with a fixed advantage, the entropy bonus, the termination loss, the critic."""
     agent = _agent(OptionCritic, CHAIN_TERMINATING, rollout_length=5)
     _set(agent, beta=0.4, q=[1.0, -1.0, 0.5, 2.0])
+    _perturbed(agent)  # Q_O then differs from row to row
     store = _rollout(agent, 5)
     out = agent.net(store["obs"].reshape(5, -1))
     returns = torch.zeros(5)
@@ -575,12 +577,83 @@ def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
         agent.target_net.beta_weight.zero_()
         agent.target_net.beta_bias.fill_(0.0)  # β = 0.5
     obs = torch.zeros(1, agent.obs_dim)
-    option = int(agent.options.previous[0])
-    expected = 0.5 * (option + 1.0) + 0.5 * 4.0
-    torch.testing.assert_close(agent._state_value(obs, np.arange(1)), torch.tensor([expected]))
+    for option in range(K):
+        agent.options.previous[0] = option
+        expected = 0.5 * (option + 1.0) + 0.5 * 4.0
+        value = agent._state_value(obs, np.arange(1))
+        torch.testing.assert_close(value, torch.tensor([expected]))
     agent.learn(4, reset_num_timesteps=False)  # 8 vector steps: synced after this update
+    synced = {k: v.clone() for k, v in agent.net.state_dict().items()}
+    for name, value in synced.items():
+        assert torch.equal(agent.target_net.state_dict()[name], value), name
+    agent.learn(4, reset_num_timesteps=False)  # 12: the target waits for step 16
+    for name, value in agent.target_net.state_dict().items():
+        assert torch.equal(value, synced[name]), name
+    agent.learn(4, reset_num_timesteps=False)
     for name, value in agent.net.state_dict().items():
         assert torch.equal(agent.target_net.state_dict()[name], value), name
+
+
+def test_option_critic_chooses_per_env():
+    """ε-greedy per row: the greedy option of each env's Q_O, or its own uniform draw."""
+    agent = _agent(OptionCritic)
+    values = np.array([[0.0, 3.0, 1.0, 2.0], [5.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 9.0]])
+    gumbel = np.array([[0.0, 0.0, 7.0, 0.0], [0.0, 0.0, 0.0, 7.0], [7.0, 0.0, 0.0, 0.0]])
+    out = NumpyOptionOutputs(None, None, None, None, values.astype(np.float32))
+    greedy = agent._choose(out, {"epsilon": np.full(3, 0.5), "option": gumbel})
+    np.testing.assert_array_equal(greedy, [1, 0, 3])
+    explore = agent._choose(out, {"epsilon": np.array([0.05, 0.5, 0.0]), "option": gumbel})
+    np.testing.assert_array_equal(explore, [2, 0, 0])
+    agent.close()
+
+
+def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
+    agent = _agent(OptionCritic, rollout_length=4, iteration_rollouts=3)
+    calls = []
+
+    def fake_update(batch):
+        calls.append(batch["reward"].shape[0])
+        return torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=torch.float64) * len(calls)
+
+    agent._update_once = fake_update
+    stats = []
+    agent.learn(14, callback=lambda _, s: stats.append(s))
+    assert calls == [4, 4, 4, 2]  # two iterations: 12 steps, then 2; the last rollout is short
+    assert agent.num_timesteps == 14 and agent.num_updates == 2
+    assert [s["rollout_steps"] for s in stats] == [12, 2]
+    assert [s["gradient_steps"] for s in stats] == [3, 1]
+    assert stats[0]["policy_loss"] == 2.0 and stats[0]["entropy"] == 8.0  # mean of 1, 2, 3
+    assert stats[1]["termination_loss"] == 8.0
+    for s in stats:
+        assert s["rollout_seconds"] + s["update_seconds"] == pytest.approx(
+            s["rollout_steps"] / s["steps_per_second"]
+        )
+
+
+def test_option_critic_logs_every_step_of_its_short_rollouts():
+    agent = _agent(OptionCritic, rollout_length=5, iteration_rollouts=4)
+    rows = []
+
+    class Log:
+        def episode(self, *args):
+            pass
+
+        def update(self, *args):
+            pass
+
+        def skills(self, env, episode, t, skill, termination):
+            rows.extend(zip(t.tolist(), skill.tolist(), termination.tolist(), strict=True))
+
+    agent.learn(40, logger=Log())
+    assert len(rows) == 40
+    assert [t for t, *_ in rows] == [i % 3 for i in range(40)]  # Chain: 3-step episodes
+    assert all(ended == 1 for t, _, ended in rows if t == 0)
+
+
+def test_the_termination_rate_of_a_rollout_of_episode_starts_is_nan():
+    agent = _agent(PPOC)
+    batch = {"prev_option": torch.full((3, 1), K), "termination": torch.ones(3, 1)}
+    assert math.isnan(agent._termination_rate(batch))
 
 
 # -- configuration -------------------------------------------------------------------------------

@@ -100,8 +100,7 @@ class OptionCritic(OptionBaseline):
     def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
         # U(s, o) of the target network, o the envs' current options
         out = self.target_net(obs)
-        option = torch.from_numpy(self.options.previous[env_index])
-        option = option.clamp(max=self.config.num_options - 1)
+        option = torch.from_numpy(self.options.previous[env_index])  # never the start token
         rows = torch.arange(option.numel())
         beta = out.beta[rows, option]
         return (1 - beta) * out.values[rows, option] + beta * out.values.max(-1).values
