@@ -86,10 +86,16 @@ def test_an_episode_start_always_chooses_a_new_option(cls, env):
 
 @pytest.mark.parametrize("cls", BASELINES, ids=IDS)
 def test_beta_one_chooses_anew_at_every_step(cls):
+    """Every step draws a new option: from π_O (OC: ε-greedy over Q_O)."""
     agent = _agent(cls)
-    _set(agent, beta=1 - 1e-6, option_probs=[0.25] * 4)
-    store = _rollout(agent, 60)
+    pi = torch.tensor([0.1, 0.2, 0.3, 0.4])
+    _set(agent, beta=1 - 1e-6, option_probs=pi.tolist(), q=[0.0, 3.0, 1.0, 2.0])
+    store = _rollout(agent, 6000)
     assert (store["termination"] == 1).all()
+    frequencies = torch.bincount(store["option"].reshape(-1), minlength=K) / 6000
+    if cls is OptionCritic:
+        pi = 0.1 / K + 0.9 * torch.eye(K)[1]
+    assert ((frequencies - pi).abs() <= 4.5 * (pi * (1 - pi) / 6000).sqrt() + 1e-3).all()
     agent.close()
 
 
@@ -109,11 +115,11 @@ def _assert_transitions_follow(store, expected):
 
 @pytest.mark.parametrize("cls", [PPOC, AHP, DAC], ids=["ppoc", "ahp", "dac"])
 def test_options_follow_the_mixture_of_eq_2_6(cls):
-    """P(o | o⁻) = (1 − β)·1[o = o⁻] + β·π_O(o), estimated from 6000 steps."""
+    """P(o | o⁻) = (1 − β(o⁻))·1[o = o⁻] + β(o⁻)·π_O(o), estimated from 6000 steps."""
     agent = _agent(cls)
-    beta, pi = 0.3, torch.tensor([0.1, 0.2, 0.3, 0.4])
-    _set(agent, beta=beta, option_probs=pi.tolist())
-    expected = (1 - beta) * torch.eye(K) + beta * pi.expand(K, K)
+    beta, pi = torch.tensor([0.2, 0.3, 0.5, 0.4]), torch.tensor([0.1, 0.2, 0.3, 0.4])
+    _set(agent, beta=beta.tolist(), option_probs=pi.tolist())
+    expected = (1 - beta[:, None]) * torch.eye(K) + beta[:, None] * pi.expand(K, K)
     _assert_transitions_follow(_rollout(agent, 6000), expected)
     agent.close()
 
@@ -594,6 +600,31 @@ def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
         assert torch.equal(agent.target_net.state_dict()[name], value), name
 
 
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_several_envs_keep_and_log_their_own_options(cls):
+    settings = {"rollout_length": 4, "iteration_rollouts": 2} if cls is OptionCritic else {}
+    agent = _agent(cls, CHAIN_TERMINATING, num_envs=2, **settings)
+    rows = []
+
+    class Log:
+        def episode(self, *args):
+            pass
+
+        def update(self, *args):
+            pass
+
+        def skills(self, env, episode, t, skill, termination):
+            rows.extend(zip(env.tolist(), episode.tolist(), t.tolist(), strict=True))
+
+    agent.learn(16, logger=Log())
+    assert agent.options.previous.shape == (2,) and agent.num_timesteps == 16
+    assert len(rows) == 16  # 8 steps of each env, 3 per episode
+    for env in (0, 1):
+        mine = [(episode, t) for e, episode, t in rows if e == env]
+        assert mine == [(i // 3, i % 3) for i in range(8)]
+    agent.close()
+
+
 def test_option_critic_chooses_per_env():
     """ε-greedy per row: the greedy option of each env's Q_O, or its own uniform draw."""
     agent = _agent(OptionCritic)
@@ -686,3 +717,6 @@ def test_option_defaults_are_dacs():
     for config in (PPOCConfig(), DACConfig(), oc):
         assert config.num_options == 4 and config.activation == "tanh"
     assert OptionCritic(CHAIN, seed=0, epsilon=0, termination_reg=0).config.epsilon == 0
+    assert OptionCritic(CHAIN, seed=0, epsilon=1).config.epsilon == 1  # uniform choices
+    single = PPOC(CHAIN, seed=0, num_options=1)
+    assert single.options.start_token == 1 and single.net.num_options == 1
