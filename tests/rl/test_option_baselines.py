@@ -616,8 +616,10 @@ def test_several_envs_keep_and_log_their_own_options(cls):
         def skills(self, env, episode, t, skill, termination):
             rows.extend(zip(env.tolist(), episode.tolist(), t.tolist(), strict=True))
 
-    agent.learn(16, logger=Log())
+    stats = []
+    agent.learn(16, logger=Log(), callback=lambda _, s: stats.append(s))
     assert agent.options.previous.shape == (2,) and agent.num_timesteps == 16
+    assert sum(s["rollout_steps"] for s in stats) == 16
     assert len(rows) == 16  # 8 steps of each env, 3 per episode
     for env in (0, 1):
         mine = [(episode, t) for e, episode, t in rows if e == env]
@@ -646,28 +648,28 @@ def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
         calls.append(batch["reward"].shape[0])
         return torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=torch.float64) * len(calls)
 
-    agent._update_once = fake_update
+    agent._update_once = fake_update  # instant: the iterations' time is the rollouts'
     stats = []
-    agent.learn(14, callback=lambda _, s: stats.append(s))
-    assert calls == [4, 4, 4, 2]  # two iterations: 12 steps, then 2; the last rollout is short
-    assert agent.num_timesteps == 14 and agent.num_updates == 2
-    assert [s["rollout_steps"] for s in stats] == [12, 2]
-    assert [s["gradient_steps"] for s in stats] == [3, 1]
+    agent.learn(18, callback=lambda _, s: stats.append(s))
+    assert calls == [4, 4, 4, 4, 2]  # iterations of 12 steps, then 6: its last rollout is short
+    assert agent.num_timesteps == 18 and agent.num_updates == 2
+    assert [s["rollout_steps"] for s in stats] == [12, 6]
+    assert [s["gradient_steps"] for s in stats] == [3, 2]
     assert stats[0]["policy_loss"] == 2.0 and stats[0]["entropy"] == 8.0  # mean of 1, 2, 3
-    assert stats[1]["termination_loss"] == 8.0
+    assert stats[1]["termination_loss"] == 9.0  # 2 × mean of 4, 5
     for s in stats:
-        assert s["rollout_seconds"] + s["update_seconds"] == pytest.approx(
-            s["rollout_steps"] / s["steps_per_second"]
-        )
+        spent = s["rollout_seconds"] + s["update_seconds"]
+        assert spent == pytest.approx(s["rollout_steps"] / s["steps_per_second"])
+        assert s["rollout_seconds"] > 0.8 * spent  # every rollout's time counted
 
 
 def test_option_critic_logs_every_step_of_its_short_rollouts():
     agent = _agent(OptionCritic, rollout_length=5, iteration_rollouts=4)
-    rows = []
+    rows, episodes = [], []
 
     class Log:
-        def episode(self, *args):
-            pass
+        def episode(self, step, env, episode_return, length):
+            episodes.append((step, episode_return, length))
 
         def update(self, *args):
             pass
@@ -676,6 +678,7 @@ def test_option_critic_logs_every_step_of_its_short_rollouts():
             rows.extend(zip(t.tolist(), skill.tolist(), termination.tolist(), strict=True))
 
     agent.learn(40, logger=Log())
+    assert episodes == [(3 * (i + 1), 6.0, 3) for i in range(13)]  # Chain: rewards 1 + 2 + 3
     assert len(rows) == 40
     assert [t for t, *_ in rows] == [i % 3 for i in range(40)]  # Chain: 3-step episodes
     assert all(ended == 1 for t, _, ended in rows if t == 0)

@@ -20,10 +20,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.sparse import csr_matrix
 
 from seqpgm.errors import InputError, NotFittedError
 from seqpgm.mrf.envelope import LowerLinearEnvelope, stack_lines
@@ -35,6 +35,9 @@ from seqpgm.mrf.learning import (
 )
 from seqpgm.mrf.qp import LinearConstraints, QPSolver
 from seqpgm.mrf.separable import SeparableBatch, solve_lines
+
+if TYPE_CHECKING:
+    from scipy.sparse import csr_matrix
 
 __all__ = ["SeparableLatentSSVM"]
 
@@ -54,6 +57,8 @@ class _Training:
 
     @classmethod
     def of(cls, batch: SeparableBatch) -> _Training:
+        from scipy.sparse import csr_matrix  # here: `seqpgm --help` must not load scipy
+
         n, g = batch.n_examples, batch.n_envelopes
         slot = batch.example * g + batch.envelope
         ones = np.ones(batch.n_cliques)
