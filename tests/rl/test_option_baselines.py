@@ -117,7 +117,7 @@ def _assert_transitions_follow(store, expected):
 def test_options_follow_the_mixture_of_eq_2_6(cls):
     """P(o | o⁻) = (1 − β(o⁻))·1[o = o⁻] + β(o⁻)·π_O(o), estimated from 6000 steps."""
     agent = _agent(cls)
-    beta, pi = torch.tensor([0.2, 0.3, 0.5, 0.4]), torch.tensor([0.1, 0.2, 0.3, 0.4])
+    beta, pi = torch.tensor([0.2, 0.3, 0.6, 0.1]), torch.tensor([0.1, 0.2, 0.3, 0.4])
     _set(agent, beta=beta.tolist(), option_probs=pi.tolist())
     expected = (1 - beta[:, None]) * torch.eye(K) + beta[:, None] * pi.expand(K, K)
     _assert_transitions_follow(_rollout(agent, 6000), expected)
@@ -617,14 +617,19 @@ def test_several_envs_keep_and_log_their_own_options(cls):
             rows.extend(zip(env.tolist(), episode.tolist(), t.tolist(), strict=True))
 
     stats = []
-    agent.learn(16, logger=Log(), callback=lambda _, s: stats.append(s))
+    try:  # two envs run in worker processes: close them even when a check fails
+        agent.learn(16, logger=Log(), callback=lambda _, s: stats.append(s))
+    finally:
+        agent.close()
     assert agent.options.previous.shape == (2,) and agent.num_timesteps == 16
     assert sum(s["rollout_steps"] for s in stats) == 16
+    for s in stats:  # steps per second count the steps of both envs
+        spent = s["rollout_seconds"] + s["update_seconds"]
+        assert s["rollout_steps"] / s["steps_per_second"] == pytest.approx(spent, rel=0.05)
     assert len(rows) == 16  # 8 steps of each env, 3 per episode
     for env in (0, 1):
         mine = [(episode, t) for e, episode, t in rows if e == env]
         assert mine == [(i // 3, i % 3) for i in range(8)]
-    agent.close()
 
 
 def test_option_critic_chooses_per_env():
@@ -682,6 +687,21 @@ def test_option_critic_logs_every_step_of_its_short_rollouts():
     assert len(rows) == 40
     assert [t for t, *_ in rows] == [i % 3 for i in range(40)]  # Chain: 3-step episodes
     assert all(ended == 1 for t, _, ended in rows if t == 0)
+
+
+def test_an_option_critic_iteration_of_episode_starts_has_no_termination_rate():
+    agent = _agent(OptionCritic, rollout_length=4, iteration_rollouts=2)
+    agent._termination_counts = lambda batch: (0, 0)  # every step starts an episode
+    stats = []
+    agent.learn(8, callback=lambda _, s: stats.append(s))
+    assert math.isnan(stats[0]["termination_rate"])
+
+
+@pytest.mark.parametrize("cls", BASELINES, ids=IDS)
+def test_constructor_defaults(cls):
+    agent = cls(CHAIN)
+    assert (agent.seed, agent.num_envs, agent.options.previous.shape) == (0, 1, (1,))
+    agent.close()
 
 
 def test_the_termination_rate_of_a_rollout_of_episode_starts_is_nan():
