@@ -61,6 +61,23 @@ def _set(agent, beta=None, option_probs=None, q=None, means=None):
             net.std_param.fill_(-30.0)
 
 
+class SpyLogger:
+    """Keeps what a run reports: its episodes and the rows of skills.csv."""
+
+    def __init__(self):
+        self.episodes, self.rows = [], []
+
+    def episode(self, step, env_index, episode_return, length):
+        self.episodes.append((step, env_index, episode_return, length))
+
+    def update(self, step, stats):
+        pass
+
+    def skills(self, env_index, episode, t, skill, termination):
+        columns = (env_index, episode, t, skill, termination)
+        self.rows.extend(zip(*(c.tolist() for c in columns), strict=True))
+
+
 def _rollout(agent, length):
     agent._start_episodes()
     return agent._collect(length, None)
@@ -604,21 +621,10 @@ def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
 def test_several_envs_keep_and_log_their_own_options(cls):
     settings = {"rollout_length": 4, "iteration_rollouts": 2} if cls is OptionCritic else {}
     agent = _agent(cls, CHAIN_TERMINATING, num_envs=2, **settings)
-    rows = []
-
-    class Log:
-        def episode(self, *args):
-            pass
-
-        def update(self, *args):
-            pass
-
-        def skills(self, env, episode, t, skill, termination):
-            rows.extend(zip(env.tolist(), episode.tolist(), t.tolist(), strict=True))
-
+    log = SpyLogger()
     stats = []
     try:  # two envs run in worker processes: close them even when a check fails
-        agent.learn(16, logger=Log(), callback=lambda _, s: stats.append(s))
+        agent.learn(16, logger=log, callback=lambda _, s: stats.append(s))
     finally:
         agent.close()
     assert agent.options.previous.shape == (2,) and agent.num_timesteps == 16
@@ -626,9 +632,9 @@ def test_several_envs_keep_and_log_their_own_options(cls):
     for s in stats:  # steps per second count the steps of both envs
         spent = s["rollout_seconds"] + s["update_seconds"]
         assert s["rollout_steps"] / s["steps_per_second"] == pytest.approx(spent, rel=0.05)
-    assert len(rows) == 16  # 8 steps of each env, 3 per episode
+    assert len(log.rows) == 16  # 8 steps of each env, 3 per episode
     for env in (0, 1):
-        mine = [(episode, t) for e, episode, t in rows if e == env]
+        mine = [(episode, t) for e, episode, t, *_ in log.rows if e == env]
         assert mine == [(i // 3, i % 3) for i in range(8)]
 
 
@@ -670,19 +676,10 @@ def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
 
 def test_option_critic_logs_every_step_of_its_short_rollouts():
     agent = _agent(OptionCritic, rollout_length=5, iteration_rollouts=4)
-    rows, episodes = [], []
-
-    class Log:
-        def episode(self, step, env, episode_return, length):
-            episodes.append((step, episode_return, length))
-
-        def update(self, *args):
-            pass
-
-        def skills(self, env, episode, t, skill, termination):
-            rows.extend(zip(t.tolist(), skill.tolist(), termination.tolist(), strict=True))
-
-    agent.learn(40, logger=Log())
+    log = SpyLogger()
+    agent.learn(40, logger=log)
+    episodes = [(step, ret, length) for step, _, ret, length in log.episodes]
+    rows = [(t, skill, ended) for _, _, t, skill, ended in log.rows]
     assert episodes == [(3 * (i + 1), 6.0, 3) for i in range(13)]  # Chain: rewards 1 + 2 + 3
     assert len(rows) == 40
     assert [t for t, *_ in rows] == [i % 3 for i in range(40)]  # Chain: 3-step episodes
