@@ -386,10 +386,21 @@ class _LatentCCCP(_CuttingPlaneLearner):
     ``labels`` are passed through untouched (lists of MRFs, or one batch of separable MRFs).
     """
 
+    n_lines: int
     C: float
     max_outer: int
     max_inner: int
+    eps: float
     qp_solver: QPSolver | None
+
+    def _validate_params(self) -> None:
+        """The settings both latent learners share (checked at fit)."""
+        _check_number("n_lines", self.n_lines, integer=True)
+        _check_number("C", self.C)
+        _check_number("max_outer", self.max_outer, integer=True)
+        _check_number("max_inner", self.max_inner, integer=True)
+        _check_number("tol", self.tol, strict=False)
+        _check_number("eps", self.eps, strict=False)
 
     def _cccp(
         self,
@@ -533,15 +544,6 @@ class LatentSSVM(_LatentCCCP, _EnvelopeLearner):
         self.random_state = random_state
         self.verbose = verbose
         self.qp_solver = qp_solver
-
-    # -- parameters ---------------------------------------------------------------------------
-    def _validate_params(self) -> None:
-        _check_number("n_lines", self.n_lines, integer=True)
-        _check_number("C", self.C)
-        _check_number("max_outer", self.max_outer, integer=True)
-        _check_number("max_inner", self.max_inner, integer=True)
-        _check_number("tol", self.tol, strict=False)
-        _check_number("eps", self.eps, strict=False)
 
     def _n_features(self) -> int:
         return 2 * self.n_lines + (1 if self.learn_pairwise else 0)

@@ -28,7 +28,6 @@ from numpy.typing import ArrayLike, NDArray
 from seqpgm.errors import InputError, NotFittedError
 from seqpgm.mrf.envelope import LowerLinearEnvelope, stack_lines
 from seqpgm.mrf.learning import (
-    _check_number,
     _LatentCCCP,
     initial_envelope_theta,
     latent_envelope,
@@ -147,15 +146,6 @@ class SeparableLatentSSVM(_LatentCCCP):
         self.random_state = random_state
         self.verbose = verbose
         self.qp_solver = qp_solver
-
-    # -- parameters ---------------------------------------------------------------------------
-    def _validate_params(self) -> None:
-        _check_number("n_lines", self.n_lines, integer=True)
-        _check_number("C", self.C)
-        _check_number("max_outer", self.max_outer, integer=True)
-        _check_number("max_inner", self.max_inner, integer=True)
-        _check_number("tol", self.tol, strict=False)
-        _check_number("eps", self.eps, strict=False)
 
     @property
     def _block(self) -> int:
