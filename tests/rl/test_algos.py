@@ -5,13 +5,13 @@ import pytest
 import torch
 
 from seqpgm.errors import ConfigError, DataError, InputError
-from seqpgm.rl.algos import AHP, DAC, PPO, PPOC, OptionCritic, SkillAction
+from seqpgm.rl.algos import AHP, DAC, PPO, PPOC, OptionCritic, SkillAction, WideSkillAction
 
 ENV = "InvertedPendulum-v5"
 SMALL = {"rollout_length": 128, "epochs": 2, "minibatch_size": 32}
 # Option-Critic's iteration (its logged update) is 32 A2C rollouts of 4 steps: 128 steps too
 SMALL_OC = {"rollout_length": 4, "iteration_rollouts": 32}
-ALL = [PPO, SkillAction, OptionCritic, PPOC, AHP, DAC]
+ALL = [PPO, SkillAction, WideSkillAction, OptionCritic, PPOC, AHP, DAC]
 
 
 def small(algo_cls):

@@ -29,7 +29,7 @@ def small_config(tmp_path_factory):
     return path
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sa", "oc", "ppoc", "ahp", "dac"])
+@pytest.mark.parametrize("algo", ["ppo", "sa", "wsa", "oc", "ppoc", "ahp", "dac"])
 def test_short_run_writes_every_file(tmp_path, algo, small_config):
     out = tmp_path / "run"
     if algo == "oc":  # iterations of 64 A2C rollouts of 4 steps: 256 steps, as the others

@@ -7,10 +7,12 @@ SkillAction, PPO
     ``.learn(total_timesteps, reset_num_timesteps=True)``, ``.predict(obs, state)`` (from its
     own seeded generator), ``.save(path)``, ``.load(path)``, ``.freeze(names)`` /
     ``.unfreeze()``.
+WideSkillAction
+    SA with the wide skill-action value Q_O[s_t, ô_t, ô_{t−1}] of §3.4.2 (``--algo wsa``).
 OptionCritic, PPOC, AHP, DAC
     The option baselines of §3.1 on the same core (4 options, DAC's networks and settings),
     with the same methods; ``predict``'s state is the option.
-SkillActionConfig, OnPolicyConfig, OptionCriticConfig, PPOCConfig, DACConfig
+SkillActionConfig, WideSkillActionConfig, OnPolicyConfig, OptionCriticConfig, PPOCConfig, DACConfig
     Their hyper-parameters (the thesis / DAC settings by default; AHP takes OnPolicyConfig's
     fields and ``num_options``).
 make_env
@@ -45,6 +47,8 @@ if TYPE_CHECKING:
         PPOCConfig,
         SkillAction,
         SkillActionConfig,
+        WideSkillAction,
+        WideSkillActionConfig,
     )
     from seqpgm.rl.analysis import (
         final_returns,
@@ -69,6 +73,8 @@ __all__ = [
     "PPOCConfig",
     "SkillAction",
     "SkillActionConfig",
+    "WideSkillAction",
+    "WideSkillActionConfig",
     "evaluate",
     "final_returns",
     "learning_curves",
@@ -94,6 +100,8 @@ __getattr__, __dir__ = lazy_attributes(
         "DACConfig": "seqpgm.rl.algos",
         "SkillAction": "seqpgm.rl.algos",
         "SkillActionConfig": "seqpgm.rl.algos",
+        "WideSkillAction": "seqpgm.rl.algos",
+        "WideSkillActionConfig": "seqpgm.rl.algos",
         "make_env": "seqpgm.rl.envs",
         "evaluate": "seqpgm.rl.training",
         "train": "seqpgm.rl.training",

@@ -13,6 +13,7 @@ __all__ = ["ALGORITHM_PATHS", "resolve_algorithm"]
 ALGORITHM_PATHS: dict[str, str] = {
     "ppo": "seqpgm.rl.algos.ppo:PPO",
     "sa": "seqpgm.rl.algos.sa:SkillAction",
+    "wsa": "seqpgm.rl.algos.wsa:WideSkillAction",
     "oc": "seqpgm.rl.algos.oc:OptionCritic",
     "ppoc": "seqpgm.rl.algos.ppoc:PPOC",
     "ahp": "seqpgm.rl.algos.ahp:AHP",

@@ -170,7 +170,10 @@ class SkillActionNet(nn.Module):
       over W_S → LayerNorm → FFN E-64-64 ReLU → Linear(M) logits.
     * Action decoder P(a_t | s_t, ô_t) (eq. 2.38-2.39): FFN(concat[s_t, ô_t]) 64-64 ReLU →
       Gaussian with tanh mean and state-independent softplus std.
-    * One critic Q_O[s_t, ô_t] (eq. 2.40): FFN 64-64 ReLU → 1.
+    * One critic Q_O[s_t, ô_t] (eq. 2.40): FFN 64-64 ReLU → 1. With ``wide_critic`` it is the
+      wide skill-action value Q_O[s_t, ô_t, ô_{t−1}] of §3.4.2 (input concat[s_t, ô_t, ô_{t−1}],
+      ô_{t−1} the start context at an episode's first step), and the skill value upon arrival
+      V[s_t, ô_{t−1}] = Σ_o P(o | s_t, ô_{t−1}) Q_O[s_t, o, ô_{t−1}] is wide through both factors.
 
     ``activation`` replaces the ReLU of these FFNs (and of the two-token first-step FFN), e.g.
     ``"tanh"``; the two-token state token keeps its ReLU.
@@ -192,6 +195,7 @@ class SkillActionNet(nn.Module):
         query: str = "thesis",
         state_dependent_std: bool = False,
         activation: str = "relu",
+        wide_critic: bool = False,
     ) -> None:
         super().__init__()
         if query not in ("thesis", "two_token"):
@@ -212,7 +216,9 @@ class SkillActionNet(nn.Module):
         self.skill_logits = layer_init(nn.Linear(self.skill_body.out_dim, num_skills), 1e-3)
         self.action_body = MLP(obs_dim + embed_dim, hidden, module)
         self.action_head = GaussianHead(self.action_body.out_dim, action_dim, state_dependent_std)
-        self.critic_body = MLP(obs_dim + embed_dim, hidden, module)
+        self.wide_critic = wide_critic
+        critic_in = obs_dim + (2 if wide_critic else 1) * embed_dim
+        self.critic_body = MLP(critic_in, hidden, module)
         if query == "two_token":
             self.state_token = nn.Sequential(
                 layer_init(nn.Linear(obs_dim, embed_dim)), nn.ReLU(), nn.LayerNorm(embed_dim)
@@ -262,30 +268,45 @@ class SkillActionNet(nn.Module):
         return self.action_head(self.action_body(torch.cat([obs, self.contexts[skill]], dim=-1)))
 
     def action_and_q(
-        self, obs: torch.Tensor, skill: torch.Tensor
+        self, obs: torch.Tensor, skill: torch.Tensor, prev_skill: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Mean and std of P(a_t | s_t, ô_t) and Q_O[s_t, ô_t] (B,), sharing the input."""
+        """Mean and std of P(a_t | s_t, ô_t) and Q_O (B,), sharing the input; ``prev_skill``
+        (0 … M) is required by the wide critic and ignored otherwise."""
         inputs = torch.cat([obs, self.contexts[skill]], dim=-1)
         mean, std = self.action_head(self.action_body(inputs))
-        return mean, std, self.critic_head(self.critic_body(inputs)).squeeze(-1)
+        return mean, std, self._critic(inputs, prev_skill)
 
-    def q_of(self, obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
-        """Q_O[s_t, ô_t] for skill indices (B,), shape (B,)."""
-        inputs = torch.cat([obs, self.contexts[skill]], -1)
-        return self.critic_head(self.critic_body(inputs)).squeeze(-1)
+    def q_of(
+        self, obs: torch.Tensor, skill: torch.Tensor, prev_skill: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Q_O[s_t, ô_t] (wide: Q_O[s_t, ô_t, ô_{t−1}]) for skill indices (B,), shape (B,)."""
+        return self._critic(torch.cat([obs, self.contexts[skill]], -1), prev_skill)
 
-    def q_all(self, obs: torch.Tensor) -> torch.Tensor:
-        """Q_O[s_t, ô] for every skill, shape (B, M)."""
+    def q_all(self, obs: torch.Tensor, prev_skill: torch.Tensor | None = None) -> torch.Tensor:
+        """Q_O[s_t, ô] for every skill ô (wide: Q_O[s_t, ô, ô_{t−1}]), shape (B, M)."""
         batch, m = obs.shape[0], self.num_skills
-        inputs = torch.cat(
-            [obs[:, None, :].expand(batch, m, -1), self.skills[None].expand(batch, m, -1)], -1
-        )
-        return self.critic_head(self.critic_body(inputs)).squeeze(-1)
+        parts = [obs[:, None, :].expand(batch, m, -1), self.skills[None].expand(batch, m, -1)]
+        if self.wide_critic:
+            previous = self.contexts[self._previous(prev_skill)]
+            parts.append(previous[:, None, :].expand(batch, m, -1))
+        return self.critic_head(self.critic_body(torch.cat(parts, -1))).squeeze(-1)
 
     def arrival_value(self, obs: torch.Tensor, prev_skill: torch.Tensor) -> torch.Tensor:
-        """V[s_t, ô_{t−1}] = Σ_o P(o | s_t, ô_{t−1}) Q_O[s_t, o] (eq. 2.28), shape (B,)."""
+        """V[s_t, ô_{t−1}] = Σ_o P(o | s_t, ô_{t−1}) Q_O[s_t, o] (eq. 2.28; wide: the sum over
+        Q_O[s_t, o, ô_{t−1}]), shape (B,)."""
         probs = self.skill_logits_of(obs, prev_skill).softmax(-1)
-        return (probs * self.q_all(obs)).sum(-1)
+        return (probs * self.q_all(obs, prev_skill)).sum(-1)
+
+    def _previous(self, prev_skill: torch.Tensor | None) -> torch.Tensor:
+        if prev_skill is None:
+            raise ValueError("the wide critic Q_O[s, ô_t, ô_{t-1}] needs the previous skills")
+        return prev_skill
+
+    def _critic(self, inputs: torch.Tensor, prev_skill: torch.Tensor | None) -> torch.Tensor:
+        """The critic on concat[s_t, ô_t] (and ô_{t−1} when wide), shape (B,)."""
+        if self.wide_critic:
+            inputs = torch.cat([inputs, self.contexts[self._previous(prev_skill)]], -1)
+        return self.critic_head(self.critic_body(inputs)).squeeze(-1)
 
 
 # sample(obs (B, D), previous skill (B,), Gumbel noise (B, M), normal noise (B, A)) →

@@ -9,6 +9,7 @@ from seqpgm.rl.algos.options import HierarchicalAlgorithm, OptionState
 from seqpgm.rl.algos.ppo import PPO
 from seqpgm.rl.algos.ppoc import PPOC, PPOCConfig
 from seqpgm.rl.algos.sa import SkillAction, SkillActionConfig
+from seqpgm.rl.algos.wsa import WideSkillAction, WideSkillActionConfig
 
 ALGORITHMS: dict[str, type[OnPolicyAlgorithm]] = {
     name: resolve_algorithm(name) for name in ALGORITHM_PATHS
@@ -31,4 +32,6 @@ __all__ = [
     "PPOCConfig",
     "SkillAction",
     "SkillActionConfig",
+    "WideSkillAction",
+    "WideSkillActionConfig",
 ]

@@ -125,8 +125,10 @@ class GradientPlan:
     """
 
     def __init__(self, net: SkillActionNet) -> None:
-        if not net.is_thesis_form:
-            raise ValueError("the hand-written gradient covers the thesis form of SA only")
+        if not net.is_thesis_form or net.wide_critic:
+            raise ValueError(
+                "the hand-written gradient covers the thesis form of SA (one-skill critic) only"
+            )
 
         def body(seq: nn.Sequential) -> list[_Layer]:
             return [_Layer.of(m) for m in seq if isinstance(m, nn.Linear)]

@@ -62,6 +62,7 @@ class SkillActionConfig(OnPolicyConfig):
     skill_entropy_coef: float = 0.0
     query: str = "thesis"
     state_dependent_std: bool = False
+    wide_value: bool = False
 
     def validate(self) -> None:
         super().validate()
@@ -75,10 +76,9 @@ class SkillActionConfig(OnPolicyConfig):
             )
         if self.query not in ("thesis", "two_token"):
             raise ConfigError(f"query must be 'thesis' or 'two_token', got {self.query!r}")
-        if not isinstance(self.state_dependent_std, bool):
-            raise ConfigError(
-                f"state_dependent_std must be true or false, got {self.state_dependent_std!r}"
-            )
+        for name in ["state_dependent_std", "wide_value"]:
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not np.isfinite(self.skill_entropy_coef) or self.skill_entropy_coef < 0:
             raise ConfigError(f"skill_entropy_coef must be ≥ 0, got {self.skill_entropy_coef!r}")
 
@@ -162,6 +162,7 @@ class SkillAction(HierarchicalAlgorithm):
             c.query,
             c.state_dependent_std,
             c.activation,
+            c.wide_value,
         )
 
     def _extra_parameter_groups(self, groups: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -203,7 +204,7 @@ class SkillAction(HierarchicalAlgorithm):
         skill = store["skill"].reshape(-1)
         log_probs = self.net.skill_logits_of(obs, store["prev_skill"].reshape(-1)).log_softmax(-1)
         mean, std = self.net.action_of(obs, skill)
-        q_all = self.net.q_all(obs)
+        q_all = self.net.q_all(obs, store["prev_skill"].reshape(-1))
         rows = torch.arange(skill.numel())
         fields = {
             "skill_log_prob": log_probs[rows, skill],
@@ -236,9 +237,9 @@ class SkillAction(HierarchicalAlgorithm):
         skill_adv = normalize_advantages(skill_adv.reshape(size))
         action_adv = normalize_advantages(action_adv.reshape(size))
         action_returns = action_returns.reshape(size)
-        plan = (
-            GradientPlan(self.net) if self.analytic_gradients and self.net.is_thesis_form else None
-        )
+        # the hand-written gradient covers the thesis form with the one-skill critic
+        analytic = self.analytic_gradients and self.net.is_thesis_form and not c.wide_value
+        plan = GradientPlan(self.net) if analytic else None
         # one gather per minibatch instead of nine: the fields packed side by side
         floats = torch.cat(
             [
@@ -296,7 +297,7 @@ class SkillAction(HierarchicalAlgorithm):
         skill_loss, skill_kl, _ = ppo_clip_loss(
             skill_log_prob, batch.old_skill_log_prob, batch.skill_advantage, c.clip_range
         )
-        mean, std, q = self.net.action_and_q(batch.obs, batch.skill)
+        mean, std, q = self.net.action_and_q(batch.obs, batch.skill, batch.prev_skill)
         action_log_prob = gaussian_log_prob(batch.action, mean, std)
         action_loss, kl, clipped = ppo_clip_loss(
             action_log_prob, batch.old_action_log_prob, batch.action_advantage, c.clip_range
