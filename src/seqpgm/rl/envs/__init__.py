@@ -9,7 +9,9 @@ is possible for gymnasium MuJoCo envs and dm_control tasks; :func:`env_state_sup
 whether a vector env is one of them (and if not, why not).
 
 Modules: :mod:`~seqpgm.rl.envs.make` (ids, checks, :func:`make_env`),
-:mod:`~seqpgm.rl.envs.dmc` (the dm_control adapter) and ``_state`` (exact state capture).
+:mod:`~seqpgm.rl.envs.dmc` (the dm_control adapter), ``_state`` (exact state capture) and
+:mod:`~seqpgm.rl.envs.turkey` (the turkey task of thesis §3.4.1; importing this package
+registers its gymnasium ids ``seqpgm/Turkey-v0`` and ``seqpgm/TurkeyContinuous-v0``).
 
 Autoreset
 ---------
@@ -38,10 +40,13 @@ except ImportError as exc:  # pragma: no cover - the rl extra is installed in de
 from seqpgm.rl.envs._state import env_state_support, get_env_state, set_env_state
 from seqpgm.rl.envs.dmc import DMC_PREFIX
 from seqpgm.rl.envs.make import SEED_LIMIT, make_env
+from seqpgm.rl.envs.turkey import TURKEY_CONTINUOUS_ID, TURKEY_ID
 
 __all__ = [
     "DMC_PREFIX",
     "SEED_LIMIT",
+    "TURKEY_CONTINUOUS_ID",
+    "TURKEY_ID",
     "env_state_support",
     "get_env_state",
     "make_env",

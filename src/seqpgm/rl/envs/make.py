@@ -18,11 +18,15 @@ from seqpgm.errors import DependencyError, InputError
 from seqpgm.rl.envs._state import TAG, StateWrapper
 from seqpgm.rl.envs._wrappers import ClipAction
 from seqpgm.rl.envs.dmc import DMC_PREFIX, DMCEnv, parse_dmc_id
+from seqpgm.rl.envs.turkey import TURKEY_CONTINUOUS_ID, TURKEY_ID
 
 __all__ = ["SEED_LIMIT", "make_env"]
 
 SEED_LIMIT = 2**32
 """Seeds lie below this (dm_control's RandomState takes 32-bit seeds; one rule for every id)."""
+
+# Discrete-action tasks of seqpgm and the Box-action variant the agents can train on.
+_BOX_VARIANTS = {TURKEY_ID: TURKEY_CONTINUOUS_ID}
 
 
 def make_env(
@@ -190,6 +194,8 @@ def _check_spaces(env: gym.Env, env_id: str) -> None:
             f"{env_id!r} has action space {env.action_space}; seqpgm.rl needs a continuous "
             "gymnasium.spaces.Box action space (e.g. 'HalfCheetah-v5', 'dmc:cartpole/balance')"
         )
+        if env_id in _BOX_VARIANTS:
+            problem += f"; {_BOX_VARIANTS[env_id]!r} is this task with a Box action"
     elif not isinstance(env.observation_space, spaces.Box):
         problem = (
             f"{env_id!r} has observation space {env.observation_space}; seqpgm.rl needs a "
