@@ -3,11 +3,14 @@
 Prints one JSON object per measurement:
 
 * ``throughput`` (one per model and feature set): training samples per second of LSTM,
-  ALSTM and DARNN on the default synthetic market (``seqpgm market synth`` defaults: 4 sectors
+  ALSTM, DARNN and MMPL on the default synthetic market (``seqpgm market synth`` defaults: 4 sectors
   × 6 stocks × 20 days of 240 minute bars), timed over ``--batches`` batches of the default
   size after two warm-up batches, with the default hidden sizes; and the peak resident memory
   of the process that did it (a fresh process per measurement: load, features, samples,
-  model, training), with the peak before training began beside it.
+  model, training), with the peak before training began beside it. For MMPL a step trains
+  one task drawn with the default proportions (§5.6.1) and an epoch has n_batches / 0.5 of
+  them; its samples per second are those of the epoch (training samples over the time of
+  one epoch's steps), so they compare with DARNN's.
 * ``baseline_run`` (one per model) and ``baseline_runs``: each baseline trained end to end
   with the ``seqpgm market train`` defaults (market features, default epochs) on that market,
   wall time including loading and evaluation, test accuracy; the total against the target of
@@ -33,6 +36,7 @@ import time
 from pathlib import Path
 
 MODELS = ("lstm", "alstm", "darnn")
+THROUGHPUT_MODELS = (*MODELS, "mmpl")
 TARGET_SECONDS = 600.0
 
 
@@ -49,7 +53,8 @@ def _throughput(args: tuple[str, str, str, int, int]) -> dict:
     data, model_name, features, batches, threads = args
     import torch
 
-    from seqpgm.market.data import load_bars, make_dataset
+    from seqpgm.market import multitask
+    from seqpgm.market.data import load_bars, make_dataset, regression_targets
     from seqpgm.market.models import DEFAULT_HIDDEN, build_model
     from seqpgm.market.training import TrainConfig, _Windows
 
@@ -70,9 +75,25 @@ def _throughput(args: tuple[str, str, str, int, int]) -> dict:
     order = torch.from_numpy(dataset.indices("train"))
     order = order[torch.randperm(order.numel())]
     size = config.batch_size
+    steps_per_epoch = -(-order.numel() // size)
+    if config.is_multitask:
+        optimizers = multitask.TaskOptimizers(model, config.lr)
+        probabilities = multitask.task_probabilities(config.task_weights, config.model)
+        plan = multitask.epoch_plan(order, size, probabilities, torch.Generator().manual_seed(0))
+        targets = torch.from_numpy(regression_targets(dataset).values)
+        steps_per_epoch = len(plan)
     before_training = _peak_mib()
 
     def step(k: int) -> None:
+        if config.is_multitask:
+            task, samples = plan.step(k)
+            x, y = windows.batch(samples)
+            model.zero_grad(set_to_none=True)
+            loss, _ = multitask.task_loss(model, task, x, y, targets[samples])
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(optimizers.parameters[task], config.grad_clip)
+            optimizers[task].step()
+            return
         x, y = windows.batch(order[k * size : (k + 1) * size])
         loss = torch.nn.functional.cross_entropy(model(x), y)
         optimizer.zero_grad()
@@ -86,6 +107,7 @@ def _throughput(args: tuple[str, str, str, int, int]) -> dict:
     for k in range(2, 2 + batches):
         step(k)
     seconds = time.perf_counter() - start
+    epoch_seconds = seconds / batches * steps_per_epoch
     return {
         "model": model_name,
         "features": features,
@@ -93,9 +115,10 @@ def _throughput(args: tuple[str, str, str, int, int]) -> dict:
         "hidden": DEFAULT_HIDDEN[model_name],
         "batch_size": size,
         "batches": batches,
-        "samples_per_second": round(batches * size / seconds, 1),
+        "samples_per_second": round(order.numel() / epoch_seconds, 1),
         "train_samples": int(order.numel()),
-        "epoch_seconds_estimate": round(order.numel() / (batches * size / seconds), 1),
+        "steps_per_epoch": steps_per_epoch,
+        "epoch_seconds_estimate": round(epoch_seconds, 1),
         "peak_rss_mib": round(_peak_mib(), 1),
         "peak_rss_before_training_mib": round(before_training, 1),
         "threads": threads,
@@ -145,7 +168,7 @@ def main() -> None:
         data = str(folder / "market" / "bars.parquet")
         context = mp.get_context("spawn")
         for features in ("market", "indicator"):
-            for model in MODELS:
+            for model in THROUGHPUT_MODELS:
                 load = _load()
                 with context.Pool(1) as pool:
                     row = pool.map(

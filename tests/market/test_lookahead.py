@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 import torch
 
-from seqpgm.market.data import Bars, load_bars, make_dataset
+from seqpgm.market.data import Bars, load_bars, make_dataset, regression_targets
 from seqpgm.market.training import TrainConfig, train
 from tests.market import tiny_bars, write_bars
 
@@ -54,6 +54,7 @@ def test_later_data_change_neither_features_nor_labels(request, which, features)
     bars = request.getfixturevalue(which)
     lag = 20 if which == "intraday" else 5
     base = make_dataset(bars, features, lag=lag)
+    base_targets = regression_targets(base)
     window_end = base.timestamps[base.ends]
     checked = 0
     for cut in _cuts(bars):
@@ -71,10 +72,18 @@ def test_later_data_change_neither_features_nor_labels(request, which, features)
         np.testing.assert_array_equal(other.windows(seen), base.windows(seen))
         known = np.flatnonzero(base.target_times() <= at)
         np.testing.assert_array_equal(other.label3[known], base.label3[known])
+        # MMPL's regression targets read no later bar than the label does: the sample that
+        # predicts the cut bar itself is among these, so a target one bar too far fails here.
+        assert base.target_times()[known].max() == at
+        other_targets = regression_targets(other, scaler=base_targets.scaler)
+        np.testing.assert_array_equal(other_targets.values[known], base_targets.values[known])
         # ... while the data after the cut did change what later samples see
         unseen = np.flatnonzero(window_end > at)
         assert not np.array_equal(other.windows(unseen), base.windows(unseen))
         assert not np.array_equal(other.label3[unseen], base.label3[unseen])
+        later = np.flatnonzero(base.target_times() > at)
+        for k in range(2):
+            assert not np.array_equal(other_targets.values[later, k], base_targets.values[later, k])
     assert checked >= 3
 
 
@@ -94,6 +103,13 @@ def test_test_period_data_change_nothing_learned(intraday, tmp_path, features):
     assert not np.array_equal(
         other.windows(base.indices("test")), base.windows(base.indices("test"))
     )
+    # MMPL's targets: their z-scores come from the training samples only
+    base_targets, other_targets = regression_targets(base), regression_targets(other)
+    np.testing.assert_array_equal(other_targets.scaler.mean, base_targets.scaler.mean)
+    np.testing.assert_array_equal(other_targets.scaler.std, base_targets.scaler.std)
+    np.testing.assert_array_equal(other_targets.values[train_idx], base_targets.values[train_idx])
+    test_idx = base.indices("test")
+    assert not np.array_equal(other_targets.values[test_idx], base_targets.values[test_idx])
 
     # Training on either gives bit-identical weights.
     paths = []
@@ -102,6 +118,25 @@ def test_test_period_data_change_nothing_learned(intraday, tmp_path, features):
         config = TrainConfig(
             data=str(data), model="lstm", features=features, epochs=1, lag=20, hidden=8
         )
+        train(config, tmp_path / f"run-{name}", echo=lambda line: None, progress=False)
+        paths.append(tmp_path / f"run-{name}" / "checkpoint.pt")
+    first, second = (torch.load(p, weights_only=True)["model"] for p in paths)
+    for key in first:
+        assert torch.equal(first[key], second[key]), key
+
+
+def test_test_period_data_change_nothing_mmpl_learns(intraday, tmp_path):
+    """MMPL trains on the regression targets too: changing the test days changes no weight."""
+    base = make_dataset(intraday, "market", lag=20)
+    test_days = base.days[base.day_split == 2].astype("datetime64[D]")
+    in_test = np.isin(intraday.frame["timestamp"].to_numpy().astype("datetime64[D]"), test_days)
+    paths = []
+    for name, bars in (("base", intraday), ("changed", _perturbed(intraday, in_test))):
+        data = write_bars(bars.frame, tmp_path / f"{name}.parquet")
+        config = TrainConfig(
+            data=str(data), model="mmpl", epochs=1, lag=20, hidden=4, hidden_low=4,
+            batch_size=1024,
+        )  # fmt: skip
         train(config, tmp_path / f"run-{name}", echo=lambda line: None, progress=False)
         paths.append(tmp_path / f"run-{name}" / "checkpoint.pt")
     first, second = (torch.load(p, weights_only=True)["model"] for p in paths)

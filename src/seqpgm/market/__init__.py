@@ -16,8 +16,8 @@ feature_frame, compute_indicators, INDICATORS, FEATURE_SETS
     The eight indicators of table 5.1 and the ``market`` / ``indicator`` feature sets.
 synthesize, write_synthetic, SyntheticMarket, PlantedStructure
     A minute-bar market whose sector leaders move first.
-LSTM, ALSTM, DARNN, build_model
-    The baselines of table 5.2 (PyTorch).
+LSTM, ALSTM, DARNN, MMPL, build_model
+    The baselines of table 5.2 and the multi-task MMPL of §5.2.1 (PyTorch).
 TrainConfig, train, evaluate, load_run, Run
     Training runs (run directory, checkpoints, resume) and their evaluation.
 binary_metrics, grouped_metrics
@@ -58,7 +58,7 @@ if TYPE_CHECKING:
         feature_frame,
     )
     from seqpgm.market.metrics import binary_metrics, grouped_metrics
-    from seqpgm.market.models import ALSTM, DARNN, LSTM, build_model
+    from seqpgm.market.models import ALSTM, DARNN, LSTM, MMPL, build_model
     from seqpgm.market.mrf_head import SectorMRFHead, sector_assignment
     from seqpgm.market.synthetic import (
         PlantedStructure,
@@ -74,6 +74,7 @@ __all__ = [
     "FEATURE_SETS",
     "INDICATORS",
     "LSTM",
+    "MMPL",
     "Bars",
     "LoadPolicy",
     "MarketDataset",
@@ -129,7 +130,7 @@ _DEFINED_IN = {
         "seqpgm.market.indicators",
     ),
     **dict.fromkeys(["binary_metrics", "grouped_metrics"], "seqpgm.market.metrics"),
-    **dict.fromkeys(["ALSTM", "DARNN", "LSTM", "build_model"], "seqpgm.market.models"),
+    **dict.fromkeys(["ALSTM", "DARNN", "LSTM", "MMPL", "build_model"], "seqpgm.market.models"),
     **dict.fromkeys(["SectorMRFHead", "sector_assignment"], "seqpgm.market.mrf_head"),
     **dict.fromkeys(
         ["PlantedStructure", "SyntheticMarket", "synthesize", "write_synthetic"],

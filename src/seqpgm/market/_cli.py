@@ -16,11 +16,14 @@ app = typer.Typer(
 
 
 class ModelName(StrEnum):
-    """Baselines of table 5.2."""
+    """Models of table 5.2: the baselines, MMPL (§5.2.1) and its two ablations."""
 
     lstm = "lstm"
     alstm = "alstm"
     darnn = "darnn"
+    mmpl = "mmpl"
+    trend_multi = "trend+multi"
+    volat_multi = "volat+multi"
 
 
 class FeatureSet(StrEnum):
@@ -111,7 +114,10 @@ def synth(
 def train(
     data: Annotated[Path, typer.Option(help="Bar file or directory.")],
     out: Annotated[Path, typer.Option(help="Run directory.")],
-    model: Annotated[ModelName, typer.Option(help="Baseline to train.")] = ModelName.darnn,
+    model: Annotated[
+        ModelName,
+        typer.Option(help="A baseline, MMPL (multi-task, §5.2.1) or an MMPL ablation."),
+    ] = ModelName.darnn,
     features: Annotated[FeatureSet, typer.Option(help="Feature set.")] = FeatureSet.market,
     epochs: Annotated[int, typer.Option(min=1, help="Training epochs.")] = 5,
     sectors: Annotated[
@@ -126,13 +132,26 @@ def train(
         float, typer.Option(min=0.0, help="Relative change counted as flat.")
     ] = 0.0,
     hidden: Annotated[
-        int | None, typer.Option(min=1, help="State size (lstm/alstm 64, darnn 128).")
+        int | None,
+        typer.Option(min=1, help="State size (lstm/alstm 64, darnn 128, MMPL's DARNN_multi 128)."),
+    ] = None,
+    hidden_low: Annotated[
+        int | None,
+        typer.Option(min=1, help="State size of MMPL's DARNN_trend / DARNN_volat (32)."),
+    ] = None,
+    task_weights: Annotated[
+        str | None,
+        typer.Option(
+            help="MMPL's proportions of trend,volat,multi steps (0.25,0.25,0.5); an ablation "
+            "renormalises over its two tasks."
+        ),
     ] = None,
     batch_size: Annotated[int, typer.Option(min=1, help="Samples per batch.")] = 256,
     lr: Annotated[float, typer.Option(help="Adam step size.")] = 3e-3,
     dropout: Annotated[
-        float, typer.Option(help="Input dropout (thesis §5.6.1 uses 0.2 for MMPL).")
-    ] = 0.0,
+        float | None,
+        typer.Option(help="Input dropout (default: 0.2 for MMPL as in §5.6.1, 0 for baselines)."),
+    ] = None,
     val_fraction: Annotated[float, typer.Option(help="Share of days for validation.")] = 0.0,
     test_fraction: Annotated[float, typer.Option(help="Share of days for testing.")] = 0.2,
     seed: Annotated[int, typer.Option(min=0, help="Seed.")] = 0,
@@ -148,13 +167,14 @@ def train(
     threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
     progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
 ) -> None:
-    """Train a baseline (table 5.2) and evaluate it on the last days.
+    """Train a baseline or MMPL (table 5.2) and evaluate it on the last days.
 
     Every data problem the load policy refuses is reported at once. Ctrl-C (or SIGTERM)
     stops at the next batch, saves a checkpoint and prints the command that resumes the run
     where it stopped (exit status 130, or 143).
     """
     from seqpgm.market.data import LoadPolicy
+    from seqpgm.market.multitask import parse_task_weights
     from seqpgm.market.training import TrainConfig
     from seqpgm.market.training import train as run_training
 
@@ -172,6 +192,8 @@ def train(
         labels=labels.value,
         tolerance=tolerance,
         hidden=hidden,
+        hidden_low=hidden_low,
+        task_weights=None if task_weights is None else parse_task_weights(task_weights),
         dropout=dropout,
         batch_size=batch_size,
         lr=lr,

@@ -1,4 +1,8 @@
-"""Training and evaluation runs of the baselines: run directories, checkpoints, resume.
+"""Training and evaluation runs of the baselines and MMPL: run directories, checkpoints, resume.
+
+The baselines train one task, the three-class (or binary) movement; MMPL and its ablations
+train several, one per step, with an optimiser each (:mod:`seqpgm.market.multitask`). Both
+write the same run directory.
 
 A run directory holds
 
@@ -48,6 +52,8 @@ from seqpgm._util.interrupt import StopRequest, stop_requests
 from seqpgm._util.io import atomic_write, output_dir, write_json
 from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, DataError, InputError, InterruptedRunError
+from seqpgm.market import multitask
+from seqpgm.market._epoch_stop import EpochStopError as _StopError
 from seqpgm.market.data import (
     LABELS,
     SPLITS,
@@ -61,6 +67,7 @@ from seqpgm.market.data import (
     load_bars,
     make_dataset,
     read_sectors,
+    regression_targets,
     shift_warnings,
 )
 from seqpgm.market.indicators import FEATURE_SETS
@@ -71,7 +78,14 @@ from seqpgm.market.metrics import (
     format_table,
     grouped_metrics,
 )
-from seqpgm.market.models import DEFAULT_HIDDEN, MODELS, build_model
+from seqpgm.market.models import (
+    DEFAULT_HIDDEN,
+    MMPL_MODELS,
+    MODELS,
+    build_model,
+    default_dropout,
+)
+from seqpgm.market.models.mmpl import DEFAULT_HIDDEN_LOW
 
 __all__ = [
     "RUN_FILES",
@@ -108,7 +122,8 @@ class TrainConfig:
     ----------
     data : str
         Bar file or directory (see :func:`~seqpgm.market.load_bars`).
-    model : {'lstm', 'alstm', 'darnn'}
+    model : {'lstm', 'alstm', 'darnn', 'mmpl', 'trend+multi', 'volat+multi'}
+        A baseline of table 5.2, MMPL (§5.2.1) or one of its ablations.
     features : {'market', 'indicator'}
     sectors : str, optional
         Sectors file: checked, recorded, and used for per-sector metrics.
@@ -120,10 +135,18 @@ class TrainConfig:
     tolerance : float
         Relative change of the close counted as flat.
     hidden : int, optional
-        State size (default per model: :data:`~seqpgm.market.models.DEFAULT_HIDDEN`).
-    dropout, grad_clip : float
-        Input dropout (MMPL in §5.6.1: 0.2; the baselines train better without, see
-        docs/deviations.md) and the gradient-norm clip (§5.6.1: 5.0).
+        State size (default per model: :data:`~seqpgm.market.models.DEFAULT_HIDDEN`); for
+        MMPL, that of DARNN_multi (128).
+    hidden_low : int, optional
+        State size of MMPL's low-level modules (default 32, §5.3); MMPL models only.
+    task_weights : tuple of three floats, optional
+        Proportions of trend, volat and multi steps (default 0.25, 0.25, 0.5, §5.6.1),
+        renormalised over the tasks the model has; MMPL models only.
+    dropout : float, optional
+        Input dropout; default 0.2 for MMPL (§5.6.1) and 0 for the baselines (they train
+        better without, see docs/deviations.md).
+    grad_clip : float
+        The gradient-norm clip (§5.6.1: 5.0).
     batch_size : int
     lr, weight_decay : float
         Adam's step size (the thesis gives none) and L2 penalty.
@@ -149,7 +172,9 @@ class TrainConfig:
     labels: str = "three"
     tolerance: float = 0.0
     hidden: int | None = None
-    dropout: float = 0.0
+    hidden_low: int | None = None
+    task_weights: tuple[float, float, float] | None = None
+    dropout: float | None = None
     grad_clip: float = 5.0
     batch_size: int = 256
     lr: float = 3e-3
@@ -172,18 +197,40 @@ class TrainConfig:
             _positive_int(getattr(self, name), name)
         if self.hidden is not None:
             _positive_int(self.hidden, "hidden")
+        self._check_multitask()
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed must be an integer ≥ 0, got {self.seed!r}")
         _number(self.lr, "lr", low=0.0, strict=True)
         _number(self.weight_decay, "weight_decay", low=0.0)
         _number(self.grad_clip, "grad_clip", low=0.0, strict=True)
         _number(self.tolerance, "tolerance", low=0.0)
+        if self.dropout is None:
+            object.__setattr__(self, "dropout", default_dropout(self.model))
         _number(self.dropout, "dropout", low=0.0, high=1.0)
         check_zone(self.tz, "tz")
         if not isinstance(self.adjust, bool):
             raise ConfigError(f"adjust must be true or false, got {self.adjust!r}")
         # Every policy spelled out, so that configs compare equal when they mean the same.
         object.__setattr__(self, "policy", LoadPolicy.parse(self.policy).to_dict())
+
+    def _check_multitask(self) -> None:
+        """The MMPL-only settings: checked, and the task weights given their default."""
+        if self.model not in MMPL_MODELS:
+            for name in ("hidden_low", "task_weights"):
+                if getattr(self, name) is not None:
+                    raise ConfigError(
+                        f"{name} applies to {', '.join(MMPL_MODELS)} only, not to {self.model}"
+                    )
+            return
+        if self.hidden_low is not None:
+            _positive_int(self.hidden_low, "hidden_low")
+        weights = multitask.check_task_weights(self.task_weights, self.model)
+        object.__setattr__(self, "task_weights", weights)
+
+    @property
+    def is_multitask(self) -> bool:
+        """True for MMPL and its ablations (several tasks)."""
+        return self.model in MMPL_MODELS
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values, for JSON."""
@@ -262,7 +309,15 @@ def _model(config: TrainConfig, dataset: MarketDataset) -> nn.Module:
         config.n_classes,
         config.hidden,
         config.dropout,
+        config.hidden_low,
     )
+
+
+def _optimizer(model: nn.Module, config: TrainConfig) -> Any:
+    """Adam for a baseline; one Adam per task for MMPL (:class:`~.multitask.TaskOptimizers`)."""
+    if config.is_multitask:
+        return multitask.TaskOptimizers(model, config.lr, config.weight_decay)  # type: ignore[arg-type]
+    return torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
 
 
 def _seed(*parts: int) -> int:
@@ -437,15 +492,6 @@ def _write_curves(path: Path, history: list[dict[str, float]]) -> None:
 # training
 
 
-class _StopError(Exception):
-    """Raised inside an epoch at a safe point (between batches) after a stop request."""
-
-    def __init__(self, partial: dict[str, Any] | None, signal_number: int):
-        super().__init__(signal_number)
-        self.partial = partial
-        self.signal_number = signal_number
-
-
 def _n_batches(n: int, batch_size: int) -> int:
     return -(-n // batch_size)
 
@@ -531,6 +577,8 @@ _FLAGS = {
     "labels": "--labels",
     "tolerance": "--tolerance",
     "hidden": "--hidden",
+    "hidden_low": "--hidden-low",
+    "task_weights": "--task-weights",
     "dropout": "--dropout",
     "batch_size": "--batch-size",
     "lr": "--lr",
@@ -550,12 +598,15 @@ def resume_command(config: TrainConfig, run: str | os.PathLike[str]) -> str:
     defaults = TrainConfig(data=config.data)
     if (config.grad_clip, config.weight_decay) != (defaults.grad_clip, defaults.weight_decay):
         return f"seqpgm.market.train(config, {str(run)!r}, resume=True)"
+    # Dropout and the task weights default per model: compare them with that model's.
+    model_defaults = TrainConfig(data=config.data, model=config.model)
     parts = ["seqpgm market train", "--data", shlex.quote(config.data)]
     parts += ["--out", shlex.quote(str(run))]
     for name, flag in _FLAGS.items():
         value = getattr(config, name)
-        if value != getattr(defaults, name):
-            parts += [flag, shlex.quote(str(value))]
+        if value != getattr(defaults if name == "model" else model_defaults, name):
+            shown = ",".join(f"{w:g}" for w in value) if name == "task_weights" else str(value)
+            parts += [flag, shlex.quote(shown)]
     if config.adjust:
         parts.append("--adjust")
     parts += [
@@ -653,9 +704,7 @@ def train(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(config.seed)
         model = _model(config, dataset)
-        optimizer = torch.optim.Adam(
-            model.parameters(), lr=config.lr, weight_decay=config.weight_decay
-        )
+        optimizer = _optimizer(model, config)
         state = _State()
         if resuming and not (run / "checkpoint.pt").exists():
             echo(f"{run} has no finished epoch: starting from the first")
@@ -723,6 +772,7 @@ def _config_json(
             "hidden": config.hidden or DEFAULT_HIDDEN[config.model],
             "n_classes": config.n_classes,
             "parameters": int(sum(p.numel() for p in model.parameters())),
+            **(_tasks_json(config) if config.is_multitask else {}),
         },
         "sectors": None
         if sectors is None
@@ -731,6 +781,18 @@ def _config_json(
             "names": list(sectors.names),
             "unassigned": list(sectors.unassigned),
             "unknown": list(sectors.unknown),
+        },
+    }
+
+
+def _tasks_json(config: TrainConfig) -> dict[str, Any]:
+    weights = multitask.check_task_weights(config.task_weights, config.model)
+    return {
+        "hidden_low": config.hidden_low or DEFAULT_HIDDEN_LOW,
+        "task_probabilities": multitask.task_probabilities(weights, config.model),
+        "regression_targets": {
+            "trend": "close of the bar predicted, z-scored per symbol (training samples)",
+            "volat": "std of the 10 closes ending at the bar predicted, z-scored likewise",
         },
     }
 
@@ -749,23 +811,95 @@ def _fit(
     fitting = _Fitting(model, optimizer, state, dataset, config, run)
     windows = _Windows(dataset, dataset.labels(config.labels))
     train_idx = torch.from_numpy(dataset.indices("train"))
-    n_batches = _n_batches(train_idx.numel(), config.batch_size)
+    epoch_steps = _epoch_steps(config, dataset, windows, train_idx)
+    n_batches = epoch_steps.n_steps
     with stop_requests() as stop:
         for epoch in range(state.epoch, config.epochs):
             partial, state.partial = state.partial, None
             began = time.perf_counter() - (partial["seconds"] if partial else 0.0)
             try:
-                loss, accuracy = _train_epoch(
-                    model, optimizer, windows, train_idx, config, epoch, progress, stop, partial
+                loss, accuracy, extra = epoch_steps(
+                    model, optimizer, epoch, progress, stop, partial
                 )
             except _StopError as stopped:
                 if stopped.partial is not None:
                     seconds = time.perf_counter() - began
                     stopped.partial.update(seconds=seconds, n_batches=n_batches)
                 _interrupted(fitting, stopped)
-            _end_epoch(fitting, echo, epoch, loss, accuracy, began)
+            _end_epoch(fitting, echo, epoch, loss, accuracy, began, extra)
         if stop.signal_number is not None:
             _interrupted(fitting, _StopError(None, stop.signal_number))
+
+
+@dataclass
+class _EpochSteps:
+    """One training epoch of the run's model: single-task batches, or MMPL's task steps.
+
+    Calling it trains epoch ``epoch`` (from ``partial`` on) and returns the classification
+    loss and accuracy over the epoch, and the per-task figures of a multi-task epoch.
+    """
+
+    config: TrainConfig
+    windows: _Windows
+    train_idx: torch.Tensor
+    n_steps: int
+    targets: torch.Tensor | None = None
+    probabilities: dict[str, float] | None = None
+
+    def __call__(
+        self,
+        model: nn.Module,
+        optimizer: Any,
+        epoch: int,
+        progress: bool,
+        stop: StopRequest,
+        partial: dict[str, Any] | None,
+    ) -> tuple[float, float, dict[str, float]]:
+        config = self.config
+        if self.targets is None or self.probabilities is None:
+            loss, accuracy = _train_epoch(
+                model,
+                optimizer,
+                self.windows,
+                self.train_idx,
+                config,
+                epoch,
+                progress,
+                stop,
+                partial,
+            )
+            return loss, accuracy, {}
+        plan_generator = _generator(config.seed, epoch)
+        plan = multitask.epoch_plan(
+            self.train_idx, config.batch_size, self.probabilities, plan_generator
+        )
+        torch.manual_seed(_seed(config.seed, epoch, 1))  # this epoch's dropout masks
+        result = multitask.train_epoch(
+            model,  # type: ignore[arg-type]
+            optimizer,
+            self.windows.batch,
+            self.targets,
+            plan,
+            config.grad_clip,
+            stop,
+            partial,
+            desc=f"epoch {epoch + 1}/{config.epochs}",
+            progress=progress,
+        )
+        return result.loss, result.accuracy, result.extra
+
+
+def _epoch_steps(
+    config: TrainConfig, dataset: MarketDataset, windows: _Windows, train_idx: torch.Tensor
+) -> _EpochSteps:
+    n_train = train_idx.numel()
+    if not config.is_multitask:
+        return _EpochSteps(config, windows, train_idx, _n_batches(n_train, config.batch_size))
+    weights = multitask.check_task_weights(config.task_weights, config.model)
+    probabilities = multitask.task_probabilities(weights, config.model)
+    targets = torch.from_numpy(regression_targets(dataset).values)
+    n_steps = multitask.plan_length(n_train, config.batch_size, probabilities)
+    return _EpochSteps(config, windows, train_idx, n_steps, targets, probabilities)
 
 
 @dataclass
@@ -787,9 +921,18 @@ class _Fitting:
 
 
 def _end_epoch(
-    fitting: _Fitting, echo: Echo, epoch: int, loss: float, accuracy: float, began: float
+    fitting: _Fitting,
+    echo: Echo,
+    epoch: int,
+    loss: float,
+    accuracy: float,
+    began: float,
+    extra: dict[str, float] | None = None,
 ) -> None:
-    """Validate, report, checkpoint and write the curves after an epoch."""
+    """Validate, report, checkpoint and write the curves after an epoch.
+
+    ``extra`` (a multi-task epoch's per-task losses and step counts) joins the epoch's row.
+    """
     model, state, dataset, config = fitting.model, fitting.state, fitting.dataset, fitting.config
     seconds = time.perf_counter() - began
     n_train = int(dataset.counts()["train"])
@@ -799,8 +942,12 @@ def _end_epoch(
         "train_accuracy": accuracy,
         "seconds": seconds,
         "samples_per_second": n_train / seconds,
+        **(extra or {}),
     }
     line = f"epoch {epoch + 1}/{config.epochs}: train loss {loss:.4f}, accuracy {accuracy:.2%}"
+    if extra:
+        regressions = [k for k in extra if k.startswith("train_loss_") and k != "train_loss_multi"]
+        line += "".join(f", {k[11:]} MSE {extra[k]:.4f}" for k in regressions)
     val_idx = dataset.indices("val")
     if val_idx.size:
         row["val_loss"], row["val_accuracy"] = _evaluate_split(model, dataset, val_idx, config)
@@ -1007,6 +1154,7 @@ def load_run(run: str | os.PathLike[str]) -> Run:
             config.n_classes,
             config.hidden,
             config.dropout,
+            config.hidden_low,
         )
     weights = checkpoint["best"] if checkpoint["best"] is not None else checkpoint["model"]
     _restore(model, weights, path / "checkpoint.pt", "model")

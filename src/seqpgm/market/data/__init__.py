@@ -11,6 +11,9 @@ loading
 samples
     :func:`make_dataset`: a :class:`MarketDataset` of windows, labels, a split by days and
     per-symbol scaling (:class:`Scaler`) fitted on the training days.
+targets
+    :func:`regression_targets`: MMPL's next close and rolling std of the close per sample,
+    z-scored with training-sample statistics (:class:`TargetScaler`).
 panel
     :func:`make_panel` (steps × symbols, for the MRF) and :func:`read_sectors`.
 """
@@ -30,6 +33,13 @@ from seqpgm.market.data.samples import (
     shift_warnings,
     split_days,
 )
+from seqpgm.market.data.targets import (
+    TARGETS,
+    VOLATILITY_WINDOW,
+    RegressionTargets,
+    TargetScaler,
+    regression_targets,
+)
 from seqpgm.market.data.timezones import check_zone
 from seqpgm.market.data.validation import Problem, ValidationReport, validate_bars
 
@@ -41,13 +51,17 @@ __all__ = [
     "PRICES",
     "REQUIRED",
     "SPLITS",
+    "TARGETS",
+    "VOLATILITY_WINDOW",
     "Bars",
     "LoadPolicy",
     "MarketDataset",
     "Panel",
     "Problem",
+    "RegressionTargets",
     "Scaler",
     "Sectors",
+    "TargetScaler",
     "ValidationReport",
     "check_zone",
     "label_warnings",
@@ -56,6 +70,7 @@ __all__ = [
     "make_panel",
     "read_bars",
     "read_sectors",
+    "regression_targets",
     "shift_warnings",
     "split_days",
     "validate_bars",

@@ -12,8 +12,15 @@ ALSTM
 DARNN
     Dual-stage attention RNN (Qin et al. 2017): input attention over the driving series (every
     feature but the close), temporal attention over the encoder states.
+MMPL
+    The multi-task market price learner of §5.2.1 (:mod:`.mmpl`): DARNN_trend and DARNN_volat
+    regress the next close and its rolling std; DARNN_multi classifies from their per-step
+    context vectors and the raw series. ``trend+multi`` and ``volat+multi`` are its ablations.
 build_model
     One of them by name, with the thesis' sizes.
+
+Every model returns logits without the softmax; DARNN and ALSTM also return their per-step
+context vectors (``run``).
 """
 
 from __future__ import annotations
@@ -24,12 +31,44 @@ from seqpgm.errors import ConfigError
 from seqpgm.market.models.alstm import ALSTM
 from seqpgm.market.models.darnn import DARNN
 from seqpgm.market.models.lstm import LSTM
+from seqpgm.market.models.mmpl import (
+    DEFAULT_DROPOUT,
+    DEFAULT_HIDDEN_LOW,
+    DEFAULT_HIDDEN_MULTI,
+    MMPL,
+    VARIANTS,
+)
 
-__all__ = ["ALSTM", "DARNN", "DEFAULT_HIDDEN", "LSTM", "MODELS", "build_model"]
+__all__ = [
+    "ALSTM",
+    "BASELINES",
+    "DARNN",
+    "DEFAULT_HIDDEN",
+    "LSTM",
+    "MMPL",
+    "MMPL_MODELS",
+    "MODELS",
+    "build_model",
+    "default_dropout",
+]
 
-MODELS = ("lstm", "alstm", "darnn")
-DEFAULT_HIDDEN = {"lstm": 64, "alstm": 64, "darnn": 128}
-"""Hidden sizes: 128 for DARNN as in §5.4.1; the thesis gives none for the other two."""
+BASELINES = ("lstm", "alstm", "darnn")
+MMPL_MODELS = tuple(VARIANTS)
+"""MMPL and its two ablations (table 5.2): 'mmpl', 'trend+multi', 'volat+multi'."""
+MODELS = (*BASELINES, *MMPL_MODELS)
+DEFAULT_HIDDEN = {
+    "lstm": 64,
+    "alstm": 64,
+    "darnn": 128,
+    **dict.fromkeys(MMPL_MODELS, DEFAULT_HIDDEN_MULTI),
+}
+"""Hidden sizes: 128 for DARNN as in §5.4.1 and for DARNN_multi (§5.3); the thesis gives none
+for LSTM and ALSTM. MMPL's low-level modules have their own (32, ``hidden_low``)."""
+
+
+def default_dropout(name: str) -> float:
+    """Input dropout by default: 0.2 for MMPL (§5.6.1), 0 for the baselines (docs/deviations.md)."""
+    return DEFAULT_DROPOUT if name in MMPL_MODELS else 0.0
 
 
 def build_model(
@@ -39,13 +78,14 @@ def build_model(
     lag: int,
     n_classes: int,
     hidden: int | None = None,
-    dropout: float = 0.0,
+    dropout: float | None = None,
+    hidden_low: int | None = None,
 ) -> nn.Module:
-    """Build a baseline by name.
+    """Build a model by name.
 
     Parameters
     ----------
-    name : {'lstm', 'alstm', 'darnn'}
+    name : {'lstm', 'alstm', 'darnn', 'mmpl', 'trend+multi', 'volat+multi'}
     n_features : int
         F, the close included.
     target_index : int
@@ -54,25 +94,34 @@ def build_model(
         Window length T.
     n_classes : int
     hidden : int, optional
-        State size; :data:`DEFAULT_HIDDEN` when omitted.
-    dropout : float
-        Input dropout (thesis §5.6.1 uses 0.2 in MMPL).
+        State size (of DARNN_multi for MMPL); :data:`DEFAULT_HIDDEN` when omitted.
+    dropout : float, optional
+        Input dropout; :func:`default_dropout` when omitted (0.2 for MMPL, §5.6.1; 0 else).
+    hidden_low : int, optional
+        State size of MMPL's low-level modules (default 32, §5.3); only for MMPL models.
 
     Raises
     ------
     ConfigError
-        For an unknown name, or DARNN on data with no driving series besides the close.
+        For an unknown name, ``hidden_low`` for a baseline, or DARNN / MMPL on data with no
+        driving series besides the close.
     """
     if name not in MODELS:
         raise ConfigError(f"model must be one of {', '.join(MODELS)}; got {name!r}")
+    if hidden_low is not None and name not in MMPL_MODELS:
+        raise ConfigError(f"hidden_low applies to {', '.join(MMPL_MODELS)} only, not {name!r}")
     size = DEFAULT_HIDDEN[name] if hidden is None else hidden
+    dropout = default_dropout(name) if dropout is None else dropout
     if name == "lstm":
         return LSTM(n_features, n_classes, size, dropout)
     if name == "alstm":
         return ALSTM(n_features, target_index, n_classes, size, dropout)
     if n_features < 2:
         raise ConfigError(
-            "DARNN needs at least one driving series besides the close (open, high, low, volume "
-            "or amount), and the data has only the close; use --model lstm or alstm"
+            f"{name} needs at least one driving series besides the close (open, high, low, "
+            "volume or amount), and the data has only the close; use --model lstm or alstm"
         )
-    return DARNN(n_features, target_index, lag, n_classes, size, dropout)
+    if name == "darnn":
+        return DARNN(n_features, target_index, lag, n_classes, size, dropout)
+    low_size = DEFAULT_HIDDEN_LOW if hidden_low is None else hidden_low
+    return MMPL(n_features, target_index, lag, n_classes, VARIANTS[name], low_size, size, dropout)

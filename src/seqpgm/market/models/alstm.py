@@ -7,10 +7,30 @@ exactly that stage.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
-__all__ = ["ALSTM", "TemporalAttentionDecoder"]
+__all__ = ["ALSTM", "ALSTMPass", "TemporalAttentionDecoder"]
+
+
+class ALSTMPass(NamedTuple):
+    """What one pass of :class:`ALSTM` computes.
+
+    Attributes
+    ----------
+    output : Tensor (B, n_classes)
+        Logits, without the softmax.
+    context : Tensor (B, T, m)
+        The decoder's context vectors c_1 … c_T over the encoder states.
+    beta : Tensor (B, T, T)
+        Temporal attention weights.
+    """
+
+    output: torch.Tensor
+    context: torch.Tensor
+    beta: torch.Tensor
 
 
 class TemporalAttentionDecoder(nn.Module):
@@ -58,8 +78,10 @@ class TemporalAttentionDecoder(nn.Module):
         Returns
         -------
         out : Tensor (B, n_outputs)
-        context : Tensor (B, m)
-            c_T, the last context vector (what MMPL's upper module consumes).
+            Logits (no softmax) or the regression value.
+        context : Tensor (B, T, m)
+            The context vectors c_1 … c_T, one per step (MMPL's upper module reads them as
+            driving series; c_T is ``context[:, -1]``).
         beta : Tensor (B, T, T)
             Temporal attention weights, ``beta[:, t, i]`` = β_t^i.
         """
@@ -68,7 +90,7 @@ class TemporalAttentionDecoder(nn.Module):
         d = h.new_zeros(batch, self.cell.hidden_size)
         s = torch.zeros_like(d)
         context = h.new_zeros(batch, h.shape[2])
-        betas = []
+        betas, contexts = [], []
         for t in range(steps):
             query = self.W_d(torch.cat([d, s], dim=1)).unsqueeze(1)  # (B, 1, m)
             scores = self.v_d(torch.tanh(query + uh)).squeeze(2)  # (B, T)
@@ -77,8 +99,9 @@ class TemporalAttentionDecoder(nn.Module):
             y_tilde = self.w_tilde(torch.cat([y[:, t : t + 1], context], dim=1))
             d, s = self.cell(y_tilde, (d, s))
             betas.append(beta)
+            contexts.append(context)
         out = self.v_y(self.W_y(torch.cat([d, context], dim=1)))
-        return out, context, torch.stack(betas, dim=1)
+        return out, torch.stack(contexts, dim=1), torch.stack(betas, dim=1)
 
 
 class ALSTM(nn.Module):
@@ -101,7 +124,8 @@ class ALSTM(nn.Module):
     Notes
     -----
     ``forward(x)`` takes ``x`` (B, T, F) and returns logits (B, n_classes) for the step after
-    the window; :meth:`attention` returns the temporal attention weights (B, T, T).
+    the window; :meth:`run` returns them with the per-step context vectors (:class:`ALSTMPass`);
+    :meth:`attention` returns the temporal attention weights (B, T, T).
     """
 
     def __init__(
@@ -118,16 +142,16 @@ class ALSTM(nn.Module):
         self.encoder = nn.LSTM(n_features, hidden, batch_first=True)
         self.decoder = TemporalAttentionDecoder(hidden, hidden, n_classes)
 
-    def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def run(self, x: torch.Tensor) -> ALSTMPass:
+        """Logits, per-step context vectors and attention for windows x (B, T, F)."""
         h, _ = self.encoder(self.dropout(x))
-        out, _, beta = self.decoder(h, x[:, :, self.target_index])
-        return out, beta
+        return ALSTMPass(*self.decoder(h, x[:, :, self.target_index]))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Logits (B, n_classes) of the movement after each window x (B, T, F)."""
-        return self._run(x)[0]
+        """Logits (B, n_classes), no softmax, of the movement after each window x (B, T, F)."""
+        return self.run(x).output
 
     @torch.no_grad()
     def attention(self, x: torch.Tensor) -> torch.Tensor:
         """Temporal attention weights β (B, T, T) for windows x (B, T, F)."""
-        return self._run(x)[1]
+        return self.run(x).beta

@@ -7,12 +7,36 @@ encoder states over time and reads the target series (the close).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
 from seqpgm.market.models.alstm import TemporalAttentionDecoder
 
-__all__ = ["DARNN", "InputAttentionEncoder"]
+__all__ = ["DARNN", "DARNNPass", "InputAttentionEncoder"]
+
+
+class DARNNPass(NamedTuple):
+    """What one pass of :class:`DARNN` computes.
+
+    Attributes
+    ----------
+    output : Tensor (B, n_outputs)
+        Logits without the softmax (classification) or the value (regression, n_outputs 1).
+    context : Tensor (B, T, m)
+        The context vectors c_1 … c_T of the temporal attention over the encoder states
+        (what MMPL's DARNN_multi reads, §5.2.1).
+    alpha : Tensor (B, T, n)
+        Input attention weights.
+    beta : Tensor (B, T, T)
+        Temporal attention weights.
+    """
+
+    output: torch.Tensor
+    context: torch.Tensor
+    alpha: torch.Tensor
+    beta: torch.Tensor
 
 
 class InputAttentionEncoder(nn.Module):
@@ -93,7 +117,8 @@ class DARNN(nn.Module):
     Notes
     -----
     ``forward(x)`` takes ``x`` (B, T, F) and returns logits (B, n_classes) for the step after
-    the window; :meth:`attention` returns the input (B, T, n) and temporal (B, T, T) weights.
+    the window; :meth:`run` returns them with the per-step context vectors (:class:`DARNNPass`);
+    :meth:`attention` returns the input (B, T, n) and temporal (B, T, T) weights.
     """
 
     def __init__(
@@ -115,17 +140,18 @@ class DARNN(nn.Module):
         self.encoder = InputAttentionEncoder(len(driving), lag, hidden)
         self.decoder = TemporalAttentionDecoder(hidden, hidden, n_classes)
 
-    def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def run(self, x: torch.Tensor) -> DARNNPass:
+        """Output, per-step context vectors and both attentions for windows x (B, T, F)."""
         h, alpha = self.encoder(self.dropout(x.index_select(2, self.driving)))
-        out, _, beta = self.decoder(h, x[:, :, self.target_index])
-        return out, alpha, beta
+        out, context, beta = self.decoder(h, x[:, :, self.target_index])
+        return DARNNPass(out, context, alpha, beta)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Logits (B, n_classes) of the movement after each window x (B, T, F)."""
-        return self._run(x)[0]
+        """Logits (B, n_classes), no softmax, of the movement after each window x (B, T, F)."""
+        return self.run(x).output
 
     @torch.no_grad()
     def attention(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Input attention α (B, T, n) and temporal attention β (B, T, T) for windows x."""
-        _, alpha, beta = self._run(x)
-        return alpha, beta
+        result = self.run(x)
+        return result.alpha, result.beta
