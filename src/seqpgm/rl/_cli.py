@@ -249,3 +249,314 @@ def _check_output_file(path: Path, option: str) -> None:
         raise InputError(f"{option} {path} is a directory; give a file name")
     if not path.parent.is_dir():
         raise InputError(f"{option} {path}: the directory {path.parent} does not exist")
+
+
+# -- seqpgm rl skills: the interpretation tools of thesis §3.1.2-3.1.3 -----------------------------
+
+skills_app = typer.Typer(
+    rich_markup_mode=None,
+    help="Interpret the skills of a hierarchical run (thesis §3.1.2-3.1.3, figs. 3.2-3.6): "
+    "durations over training, activation sequences, the heatmap of W_S, and perturbed "
+    "skill context vectors decoded into actions.",
+    no_args_is_help=True,
+)
+app.add_typer(skills_app, name="skills")
+
+SkillRun = Annotated[
+    Path,
+    typer.Argument(
+        help="A run directory of sa, wsa, oc, ppoc, ahp or dac written by `seqpgm rl train`.",
+        metavar="RUN",
+        show_default=False,
+    ),
+]
+FigureOut = Annotated[Path, typer.Option(help="The PNG to write.")]
+DataOut = Annotated[Path | None, typer.Option(help="Also write the figure's data as CSV.")]
+Deterministic = Annotated[
+    bool,
+    typer.Option(
+        "--deterministic/--stochastic",
+        help="Fresh episodes with the most likely skill and the mean action, or with sampled "
+        "skills and actions as in training.",
+    ),
+]
+SeedOffset = Annotated[
+    int, typer.Option(help="Added to the training seed to seed the fresh episodes.")
+]
+
+
+class States(StrEnum):
+    """Which recorded states ``rl skills perturb`` decodes on."""
+
+    active = "active"
+    all = "all"
+
+
+def _write_figure_data(out: Path, csv: Path | None, frame: Any, index: bool = False) -> str:
+    """Write the CSV (if asked); the "wrote …" part of a skills command's closing line."""
+    if csv is None:
+        return f"wrote {out}"
+    from seqpgm._util.io import atomic_write
+
+    atomic_write(csv, lambda tmp: frame.to_csv(tmp, index=index))
+    return f"wrote {out} and {csv}"
+
+
+def _check_outputs(out: Path, csv: Path | None) -> None:
+    _check_output_file(out, "--out")
+    if csv is not None:
+        _check_output_file(csv, "--csv")
+
+
+@skills_app.command(
+    "duration", short_help="Skill durations per training episode, over training (fig. 3.2)."
+)
+def skills_duration_command(
+    run: SkillRun,
+    out: FigureOut,
+    csv: DataOut = None,
+    window: Annotated[
+        int, typer.Option(help="Episodes in a rolling mean of each line (1: raw).")
+    ] = 1,
+    log_y: Annotated[bool, typer.Option(help="A logarithmic duration axis.")] = False,
+    title: Annotated[str | None, typer.Option(help="A title above the figure.")] = None,
+) -> None:
+    """Fig. 3.2: the mean duration of each skill (consecutive steps of one episode with it)
+    per training episode, over training, from the run's skills.csv."""
+    from seqpgm.rl.analysis import plot_skill_durations, skill_durations
+
+    _check_outputs(out, csv)
+    durations = skill_durations(run)
+    plot_skill_durations(
+        durations, out, window=window, log_scale=log_y, title=title or f"{run.name}: durations"
+    )
+    written = _write_figure_data(out, csv, durations)
+    episodes = durations["training_episode"].nunique()
+    typer.echo(f"{written}: {episodes} training episodes, {durations['skill'].nunique()} skills")
+
+
+@skills_app.command(
+    "sequence", short_help="Skill activation sequences of fresh episodes (fig. 3.3)."
+)
+def skills_sequence_command(
+    run: SkillRun,
+    out: FigureOut,
+    episodes: Annotated[int, typer.Option(help="Fresh episodes, one row each.")] = 4,
+    deterministic: Deterministic = False,
+    max_steps: Annotated[
+        int | None,
+        typer.Option(help="End each episode after this many steps (the thesis showed 512)."),
+    ] = None,
+    seed_offset: SeedOffset = 10_000,
+    csv: DataOut = None,
+    title: Annotated[str | None, typer.Option(help="A title above the figure.")] = None,
+) -> None:
+    """Fig. 3.3: skill activation sequences of the trained agent (final.pt, else
+    checkpoint.pt) on fresh episodes, one row per episode, one colour per skill."""
+    from seqpgm.rl.analysis import plot_skill_sequences, skill_sequences
+    from seqpgm.rl.analysis.skills import hierarchical_config
+
+    _check_outputs(out, csv)
+    _, num_skills = hierarchical_config(run)
+    sequences = skill_sequences(run, episodes, deterministic, seed_offset, max_steps)
+    mode = "deterministic" if deterministic else "stochastic"
+    plot_skill_sequences(sequences, out, num_skills, title=title or f"{run.name} ({mode})")
+    written = _write_figure_data(out, csv, sequences)
+    typer.echo(f"{written}: {episodes} {mode} episodes, {len(sequences)} steps")
+
+
+@skills_app.command("heatmap", short_help="Heatmap of W_S (fig. 3.4), or --usage: option usage.")
+def skills_heatmap_command(
+    run: SkillRun,
+    out: FigureOut,
+    usage: Annotated[
+        bool,
+        typer.Option(
+            help="Instead of W_S, plot how often each skill / option is active and "
+            "terminates (from skills.csv; what the option baselines, which have no W_S, offer)."
+        ),
+    ] = False,
+    last_episodes: Annotated[
+        int | None, typer.Option(help="--usage: count only the last N training episodes.")
+    ] = None,
+    csv: DataOut = None,
+    title: Annotated[str | None, typer.Option(help="A title above the figure.")] = None,
+) -> None:
+    """Fig. 3.4: the heatmap of the skill context matrix W_S (skills × context dimensions)
+    of the trained SA agent; --usage: option usage, for any hierarchical run."""
+    from seqpgm.rl.analysis import (
+        option_usage,
+        plot_option_usage,
+        plot_skill_context_matrix,
+        skill_context_matrix,
+    )
+
+    _check_outputs(out, csv)
+    if usage:
+        table = option_usage(run, last_episodes)
+        plot_option_usage(table, out, title=title or f"{run.name}: option usage")
+        typer.echo(f"{_write_figure_data(out, csv, table)}: {len(table)} options")
+        return
+    if last_episodes is not None:
+        from seqpgm.errors import InputError
+
+        raise InputError("--last-episodes applies to --usage only")
+    matrix = skill_context_matrix(run)
+    plot_skill_context_matrix(matrix, out, title=title or f"{run.name}: W_S")
+    written = _write_figure_data(out, csv, matrix, index=True)
+    typer.echo(f"{written}: {matrix.shape[0]} skills × {matrix.shape[1]} dimensions")
+
+
+@skills_app.command(
+    "perturb", short_help="Perturbed skill context vectors decoded into actions (figs. 3.5-3.6)."
+)
+def skills_perturb_command(
+    run: SkillRun,
+    out: FigureOut,
+    skill: Annotated[int, typer.Option(help="The skill whose context vector is perturbed.")],
+    dims: Annotated[
+        list[str],
+        typer.Option(
+            help="Context dimensions to perturb, one at a time (one panel each): "
+            "--dims 11 15 22, --dims 11,15,22 or --dims 11 --dims 15.",
+            show_default=False,
+        ),
+    ],
+    # the values after the first one of `--dims 11 15 22` arrive as arguments
+    more_dims: Annotated[
+        list[str] | None,
+        typer.Argument(
+            metavar="DIMS", help="The further values of --dims 11 15 22.", show_default=False
+        ),
+    ] = None,
+    step: Annotated[
+        float, typer.Option(help="Perturbation step: adds −10·step … 9·step (thesis: 0.01).")
+    ] = 0.01,
+    states: Annotated[
+        States,
+        typer.Option(
+            help="Decode on the states of fresh episodes where the agent chose --skill "
+            "(active), or on all their states (all)."
+        ),
+    ] = States.active,
+    episodes: Annotated[int, typer.Option(help="Fresh episodes that supply the states.")] = 4,
+    deterministic: Deterministic = False,
+    seed_offset: SeedOffset = 10_000,
+    change: Annotated[
+        bool, typer.Option(help="Plot each action's change from the unperturbed decode.")
+    ] = False,
+    csv: DataOut = None,
+    title: Annotated[str | None, typer.Option(help="A title above the figure.")] = None,
+) -> None:
+    """Figs. 3.5-3.6: add each perturbation to one dimension of a skill's context vector,
+    decode with the agent's action policy on recorded states, and plot the mean primary
+    action of every action dimension against the perturbation."""
+    from seqpgm.errors import InputError
+    from seqpgm.rl.analysis import perturb_skill_context, plot_perturbation
+
+    _check_outputs(out, csv)
+    parsed: list[int] = []
+    for text in [*dims, *(more_dims or [])]:
+        for part in text.split(","):
+            try:
+                parsed.append(int(part))
+            except ValueError:
+                raise InputError(f"--dims takes integers, got {part!r}") from None
+    table = perturb_skill_context(
+        run, skill, parsed, step, states.value, episodes, deterministic, seed_offset
+    )
+    mode = "deterministic" if deterministic else "stochastic"
+    plot_perturbation(table, out, change=change, title=title or f"{run.name}: skill {skill}")
+    written = _write_figure_data(out, csv, table)
+    typer.echo(
+        f"{written}: skill {skill}, dims {', '.join(map(str, parsed))}, decoded on "
+        f"{int(table['states'].iloc[0])} state(s) ({states.value}) of {episodes} {mode} "
+        "episode(s)"
+    )
+
+
+# -- seqpgm rl render: an episode drawn off-screen, the active skill marked ------------------------
+
+
+@app.command("render")
+def render_command(
+    run: Annotated[
+        Path,
+        typer.Argument(
+            help="A run directory written by `seqpgm rl train` (any algo; ppo has no skills).",
+            metavar="RUN",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path, typer.Option(help="F.mp4 (a video) or F.png (a strip of frames): the suffix decides.")
+    ],
+    deterministic: Annotated[
+        bool,
+        typer.Option(
+            "--deterministic/--stochastic",
+            help="The most likely skill and the mean action, or samples as in training.",
+        ),
+    ] = True,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            help="Seed of the episode and of the agent's sampling (default: the run's seed + "
+            "10000, the first episode of `seqpgm rl eval`)."
+        ),
+    ] = None,
+    max_steps: Annotated[
+        int | None, typer.Option(help="Stop after this many steps (default: the episode's end).")
+    ] = None,
+    every: Annotated[
+        int | None, typer.Option(help="Steps between frames (default: 1 for .mp4, 25 for .png).")
+    ] = None,
+    frames: Annotated[
+        int | None,
+        typer.Option(
+            help="At most this many frames (default: the whole episode for .mp4, 8 for .png)."
+        ),
+    ] = None,
+    columns: Annotated[
+        int | None, typer.Option(help="Frames per row of a .png strip (default: one row).")
+    ] = None,
+    width: Annotated[int, typer.Option(help="Frame width in pixels (even for .mp4).")] = 480,
+    height: Annotated[int, typer.Option(help="Frame height in pixels (even for .mp4).")] = 320,
+    camera: Annotated[
+        int | None,
+        typer.Option(
+            help="A camera of the MuJoCo model, or -1 for a free camera following the agent "
+            "(default: the model's first camera, which tracks the agent in gymnasium's tasks)."
+        ),
+    ] = None,
+) -> None:
+    """A video or frame strip of one episode of a trained run, the active skill marked on each
+    frame: a bar in the skill's colour labelled "skill k" (k as in skills.csv). Runs without
+    skills (ppo) are drawn unmarked. MuJoCo draws off-screen through EGL or OSMesa: MUJOCO_GL
+    chooses one; unset, egl then osmesa are tried."""
+    from seqpgm.rl.render import render_run
+
+    episode = render_run(
+        run,
+        out,
+        deterministic=deterministic,
+        seed=seed,
+        max_steps=max_steps,
+        every=every,
+        frames=frames,
+        columns=columns,
+        width=width,
+        height=height,
+        camera=camera,
+    )
+    if episode.skills is None:
+        marks = f"{episode.algo} has no skills to mark"
+    else:
+        shown = ", ".join(str(k) for k in sorted(set(episode.skills.tolist())))
+        marks = f"skills shown: {shown} of {episode.num_skills}"
+    end = "the episode's end" if episode.ended else "not the episode's end"
+    typer.echo(
+        f"wrote {out}: {len(episode.frames)} frames of {episode.length} steps ({end}) of "
+        f"{episode.algo} on {episode.env_id}, return {episode.episode_return:.1f}; {marks}; "
+        f"drawn with {episode.backend}"
+    )
