@@ -26,7 +26,10 @@ def train_command(
     out: Annotated[Path, typer.Option(help="Run directory (must be empty unless --resume).")],
     env: Annotated[
         str | None,
-        typer.Option(help="gymnasium id (Box actions) or dmc:domain/task; --resume: the run's."),
+        typer.Option(
+            help="gymnasium id (Box actions), dmc:domain/task, or dmc-transfer:PAIR (half the "
+            "steps on each task of the pair); --resume: the run's."
+        ),
     ] = None,
     algo: Annotated[Algo | None, typer.Option(help="Algorithm (default: sa).")] = None,
     steps: Annotated[
@@ -560,3 +563,63 @@ def render_command(
         f"{episode.algo} on {episode.env_id}, return {episode.episode_return:.1f}; {marks}; "
         f"drawn with {episode.backend}"
     )
+
+
+# -- seqpgm rl sweep: env × algo × seed grids on this machine or a Ray cluster ---------------------
+
+
+class SweepBackend(StrEnum):
+    """Where ``rl sweep`` trains its runs."""
+
+    local = "local"
+    ray = "ray"
+
+
+@app.command("sweep")
+def sweep_command(
+    config: Annotated[
+        Path,
+        typer.Argument(
+            help="The sweep's TOML config: [grid] envs, algos, seeds, steps; optional "
+            "[num_envs], [num_envs_by_algo], [hparams] (e.g. experiments/mujoco.toml).",
+            metavar="CONFIG",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option(
+            help="The sweep directory: one run directory per (env, algo, seed), named "
+            "ENV_ALGO_sSEED, and .sweep/ (summary.json, logs/)."
+        ),
+    ],
+    backend: Annotated[
+        SweepBackend,
+        typer.Option(help="local: a process per run on this machine; ray: a Ray task per run."),
+    ] = SweepBackend.local,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            help="Runs at once (default: local, one per core; ray, as many as the cluster's "
+            "CPUs take)."
+        ),
+    ] = None,
+    address: Annotated[
+        str | None,
+        typer.Option(
+            help="--backend ray: the cluster, ray://HEAD:10001 (Ray Client), or HEAD:6379 or "
+            "auto from one of its nodes (default: a Ray instance on this machine)."
+        ),
+    ] = None,
+) -> None:
+    """Train every run of a grid to its end, each an `rl train` run directory under --out.
+
+    Finished runs are skipped and unfinished ones resume from their checkpoints, so the same
+    command continues a stopped sweep; a run whose worker dies is retried once. Ctrl-C or
+    SIGTERM makes every running run save a checkpoint and stop. Prints a table of the runs at
+    the end; `seqpgm rl table OUT/* --at STEPS` tabulates the returns.
+    """
+    from seqpgm.sweep import run_sweep
+    from seqpgm.sweep.rl import plan_rl_sweep
+
+    run_sweep(config, out, plan_rl_sweep, backend.value, workers, address, echo=typer.echo)

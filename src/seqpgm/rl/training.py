@@ -17,6 +17,10 @@ A run directory holds
   ``checkpoints/step_N.pt`` — copies kept every ``snapshot_every`` steps;
 * ``final.pt`` — the finished agent (a checkpoint; its ``"model"`` entry is the state dict).
 
+A transfer run (``--env dmc-transfer:NAME``, thesis §3.2) trains its first half on the pair's
+first task and its second half on the second (:mod:`seqpgm.rl.envs.transfer`); the ``task``
+column of ``progress.csv`` says which, and a resume continues in whichever half it stopped.
+
 ``--resume`` reads the run's settings from ``config.json``, truncates the CSV files to the
 sizes recorded in the checkpoint and restores every RNG. For gymnasium MuJoCo envs and
 dm_control tasks it restores the environments' state too, so a run killed at any moment (even
@@ -46,6 +50,7 @@ from numpy.typing import NDArray
 
 from seqpgm._util.io import write_json
 from seqpgm.errors import ConfigError, DataError, InputError, InterruptedRunError
+from seqpgm.rl.envs.transfer import TransferPair, is_transfer_id, switch_step, transfer_pair
 
 if TYPE_CHECKING:
     from seqpgm._util.interrupt import StopRequest
@@ -313,6 +318,11 @@ def _resumed_spec(saved: RunSpec, given: dict[str, Any], hparams: dict[str, Any]
                 "a new run"
             )
     steps = saved.steps if given["steps"] is None else given["steps"]
+    if is_transfer_id(saved.env) and steps != saved.steps:
+        raise InputError(
+            f"--resume: the transfer run {saved.env} has steps = {saved.steps} (its switch is "
+            f"at step {switch_step(saved.steps)}); a transfer run's length cannot change"
+        )
     if isinstance(steps, int) and not isinstance(steps, bool) and steps < saved.steps:
         raise InputError(
             f"--resume: the run has steps = {saved.steps}, the command gives {steps}; steps may "
@@ -437,9 +447,11 @@ def train(
     _check_spec(spec)
     # Everything that can be refused is refused before the directory is touched.
     ALGORITHMS[spec.algo].config_class.from_dict(spec.hparams, where=f"{spec.algo} config")
+    pair = transfer_pair(spec.env) if is_transfer_id(spec.env) else None
     checkpoint = out / "checkpoint.pt"
     state = read_checkpoint(checkpoint) if resume and checkpoint.exists() else None
-    agent = ALGORITHMS[spec.algo](spec.env, spec.seed, spec.num_envs, **spec.hparams)
+    task = _task_to_start(spec, pair, state, checkpoint)
+    agent = ALGORITHMS[spec.algo](task, spec.seed, spec.num_envs, **spec.hparams)
     if resume:
         _restore_run(agent, state, out, spec)
         picked = f"at step {agent.num_timesteps} of {spec.steps}" if state else "from step 0"
@@ -474,6 +486,24 @@ def train(
     }
 
 
+def _task_to_start(
+    spec: RunSpec, pair: TransferPair | None, state: dict[str, Any] | None, checkpoint: Path
+) -> str:
+    """The task the agent is made on: the run's env, or a transfer run's first task, or the
+    task its checkpoint was written on."""
+    if pair is None:
+        return spec.env
+    if state is None:
+        return pair.first
+    task = state.get("env_id")
+    if task not in pair:
+        raise DataError(
+            f"{checkpoint} was written on {task!r}, which is not a task of {spec.env} "
+            f"({pair.first} → {pair.second})"
+        )
+    return str(task)
+
+
 def _resume_note(agent: OnPolicyAlgorithm) -> str | None:
     """What config.json and the log say about a task whose state cannot be captured."""
     if agent.exact_env_state:
@@ -492,7 +522,7 @@ def _run(
     None when it ran to the end (``final.pt`` written)."""
     terminations = getattr(agent, "termination_field", None) is not None
     columns = SKILL_COLUMNS + (["termination"] if terminations else [])
-    logger = RunLogger(out, spec.env, spec.steps, agent.num_timesteps, progress, columns)
+    logger = RunLogger(out, agent.env_id, spec.steps, agent.num_timesteps, progress, columns)
     (out / "checkpoints").mkdir(exist_ok=True)
 
     def save(name: str) -> dict[str, Any]:
@@ -512,21 +542,35 @@ def _run(
     try:
         if stop.signal_number is not None:
             return agent.num_timesteps
-        if agent.num_timesteps < spec.steps:
+        for end, task in _segments(spec):
+            if agent.num_timesteps >= end:  # a part done before a resume
+                continue
+            if task is not None and agent.env_id != task:  # a transfer run's switch
+                agent.switch_task(task)
+                logger.task = task
             agent.learn(
-                spec.steps - agent.num_timesteps,
+                end - agent.num_timesteps,
                 callback=after_update,
                 logger=logger,
                 reset_num_timesteps=False,
             )
-        if agent.num_timesteps < spec.steps:  # stopped by a signal
-            return agent.num_timesteps
+            if agent.num_timesteps < end:  # stopped by a signal
+                return agent.num_timesteps
         save("checkpoint.pt")  # a later, longer resume continues from the end
         save("final.pt")
     finally:
         logger.close()
         agent.close()
     return None
+
+
+def _segments(spec: RunSpec) -> list[tuple[int, str | None]]:
+    """(step at which it ends, task) of each part of a run; the task is None for a run on one
+    env, and a transfer run has two parts that meet at its switch step."""
+    if not is_transfer_id(spec.env):
+        return [(spec.steps, None)]
+    pair = transfer_pair(spec.env)
+    return [(switch_step(spec.steps), pair.first), (spec.steps, pair.second)]
 
 
 def _save_checkpoint(agent: OnPolicyAlgorithm, logger: RunLogger, path: Path) -> dict[str, Any]:

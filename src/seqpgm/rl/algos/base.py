@@ -738,6 +738,49 @@ class OnPolicyAlgorithm:
         agent.restore(state)
         return agent
 
+    # -- transfer -------------------------------------------------------------------------------
+    def switch_task(self, env_id: str) -> OnPolicyAlgorithm:
+        """Go on training on another task (thesis §3.2): the networks, optimiser, observation
+        normaliser, generators and step counters are kept; the environments are replaced by
+        ``env_id``'s, whose observation and action shapes must be this agent's, and every env
+        starts a fresh episode there (the episodes in progress are dropped, unlogged; the
+        recent returns start again). The new envs are seeded from the run's seed and step
+        count, so a resumed run switches exactly as an uninterrupted one. Then
+        :meth:`_on_task_switch` (SA: freeze W_S). Returns self.
+        """
+        from seqpgm.rl.envs import env_state_support, make_env
+
+        seed = _fresh_episode_seed(self.seed, self.num_timesteps, self.num_envs)
+        envs = make_env(env_id, seed, self.num_envs)
+        shapes = {
+            "observation": (
+                self.envs.single_observation_space.shape,
+                envs.single_observation_space.shape,
+            ),
+            "action": (self.envs.single_action_space.shape, envs.single_action_space.shape),
+        }
+        for what, (old, new) in shapes.items():
+            if old != new:
+                envs.close()
+                raise InputError(
+                    f"cannot switch from {self.env_id!r} to {env_id!r}: their {what} shapes "
+                    f"differ ({old} and {new}); a transfer keeps the networks, so both tasks "
+                    "need the same spaces"
+                )
+        self.envs.close()
+        self.envs, self.env_id = envs, env_id
+        self.env_state_note = env_state_support(envs)
+        self._obs, self._reset_seed = None, seed
+        self._episode_start[:] = True
+        self._episode_return[:] = 0.0
+        self._episode_length[:] = 0
+        self.recent_returns = []
+        self._on_task_switch()
+        return self
+
+    def _on_task_switch(self) -> None:
+        """What an algorithm does when :meth:`switch_task` changes its task (nothing here)."""
+
     def close(self) -> None:
         """Close the environments."""
         self.envs.close()

@@ -63,6 +63,7 @@ class SkillActionConfig(OnPolicyConfig):
     query: str = "thesis"
     state_dependent_std: bool = False
     wide_value: bool = False
+    freeze_skills_on_transfer: bool = True
 
     def validate(self) -> None:
         super().validate()
@@ -76,7 +77,7 @@ class SkillActionConfig(OnPolicyConfig):
             )
         if self.query not in ("thesis", "two_token"):
             raise ConfigError(f"query must be 'thesis' or 'two_token', got {self.query!r}")
-        for name in ["state_dependent_std", "wide_value"]:
+        for name in ["state_dependent_std", "wide_value", "freeze_skills_on_transfer"]:
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not np.isfinite(self.skill_entropy_coef) or self.skill_entropy_coef < 0:
@@ -144,6 +145,11 @@ class SkillAction(HierarchicalAlgorithm):
 
     def _num_options(self) -> int:
         return self.config.num_skills
+
+    def _on_task_switch(self) -> None:
+        # §3.2: "SA's skill context matrix is subsequently frozen" on the second task
+        if self.config.freeze_skills_on_transfer:
+            self.freeze("skills")
 
     @property
     def start_index(self) -> int:

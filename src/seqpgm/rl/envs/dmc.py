@@ -1,4 +1,9 @@
-"""DeepMind Control suite tasks behind the gymnasium ``Env`` interface (``dmc:domain/task``)."""
+"""DeepMind Control suite tasks behind the gymnasium ``Env`` interface (``dmc:domain/task``).
+
+Besides the suite's own tasks, ``dmc:`` ids name the four tasks DAC's transfer pairs add
+(:mod:`seqpgm.rl.envs.dmc_tasks`): ``cheetah/backward``, ``fish/downleft``, ``walker/squat``
+and ``walker/backward``.
+"""
 
 from __future__ import annotations
 
@@ -43,7 +48,7 @@ def parse_dmc_id(env_id: str) -> tuple[str, str]:
             f"DeepMind Control ids are written '{DMC_PREFIX}domain/task' (e.g. "
             f"'{DMC_PREFIX}cartpole/balance'), got {env_id!r}"
         )
-    tasks_by_domain: Mapping[str, tuple[str, ...]] = dmc_suite().TASKS_BY_DOMAIN
+    tasks_by_domain = _tasks_by_domain()
     if domain not in tasks_by_domain:
         close = difflib.get_close_matches(domain, list(tasks_by_domain), n=1)
         hint = f"did you mean {close[0]!r}? " if close else ""
@@ -57,6 +62,16 @@ def parse_dmc_id(env_id: str) -> tuple[str, str]:
             + ", ".join(sorted(tasks_by_domain[domain]))
         )
     return domain, task
+
+
+def _tasks_by_domain() -> Mapping[str, tuple[str, ...]]:
+    """The suite's tasks and the custom ones, by domain."""
+    tasks: dict[str, tuple[str, ...]] = dict(dmc_suite().TASKS_BY_DOMAIN)
+    from seqpgm.rl.envs.dmc_tasks import CUSTOM_TASKS
+
+    for domain, task in CUSTOM_TASKS:
+        tasks[domain] = (*tasks.get(domain, ()), task)
+    return tasks
 
 
 def dmc_end_flags(timestep: Any) -> tuple[bool, bool]:
@@ -82,7 +97,13 @@ class DMCEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
 
     def __init__(self, domain: str, task: str, seed: int) -> None:
-        self.dm_env = dmc_suite().load(domain, task, task_kwargs={"random": seed})
+        suite = dmc_suite()  # first: it imports dm_control quietly
+        from seqpgm.rl.envs.dmc_tasks import CUSTOM_TASKS, load_custom_task
+
+        if (domain, task) in CUSTOM_TASKS:
+            self.dm_env = load_custom_task(domain, task, seed)
+        else:
+            self.dm_env = suite.load(domain, task, task_kwargs={"random": seed})
         obs_spec = self.dm_env.observation_spec()
         self._keys = tuple(obs_spec)
         obs_dim = sum(int(np.prod(obs_spec[key].shape)) for key in self._keys)

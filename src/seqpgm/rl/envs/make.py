@@ -18,6 +18,7 @@ from seqpgm.errors import DependencyError, InputError
 from seqpgm.rl.envs._state import TAG, StateWrapper
 from seqpgm.rl.envs._wrappers import ClipAction
 from seqpgm.rl.envs.dmc import DMC_PREFIX, DMCEnv, parse_dmc_id
+from seqpgm.rl.envs.transfer import is_transfer_id, transfer_pair
 from seqpgm.rl.envs.turkey import TURKEY_CONTINUOUS_ID, TURKEY_ID
 
 __all__ = ["SEED_LIMIT", "make_env"]
@@ -43,7 +44,9 @@ def make_env(
     ----------
     env_id : str
         A gymnasium id with a ``Box`` action space (e.g. ``"HalfCheetah-v5"``), or a DeepMind
-        Control task ``"dmc:domain/task"`` (e.g. ``"dmc:cartpole/balance"``).
+        Control task ``"dmc:domain/task"`` (e.g. ``"dmc:cartpole/balance"``; the custom tasks
+        of :mod:`~seqpgm.rl.envs.dmc_tasks` too). Transfer ids (``dmc-transfer:NAME``) are
+        runs of two tasks, not environments: :func:`~seqpgm.rl.training.train` runs them.
     seed : int
         Sub-env ``i`` uses ``seed + i``: for its first reset when ``reset`` is called without a
         seed, for its action space, and (dm_control) for the task's random state. The batched
@@ -79,6 +82,13 @@ def make_env(
         If the task needs a package that is not installed (e.g. dm_control for ``dmc:`` ids).
     """
     _check_make_args(env_id, seed, num_envs, asynchronous, max_episode_steps)
+    if is_transfer_id(env_id):
+        first, second = transfer_pair(env_id)
+        raise InputError(
+            f"{env_id!r} is a transfer run, not one environment: train it with `seqpgm rl "
+            f"train --env {env_id}` (or seqpgm.rl.train), or make an agent on {first!r} and "
+            f"call its switch_task({second!r})"
+        )
     seed, num_envs = int(seed), int(num_envs)
     if max_episode_steps is not None:
         max_episode_steps = int(max_episode_steps)
