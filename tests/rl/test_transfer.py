@@ -1,6 +1,7 @@
 """The DeepMind Control transfer suite (thesis §3.2): custom tasks, switch_task, transfer runs."""
 
 import csv
+import json
 import shutil
 
 import numpy as np
@@ -275,3 +276,39 @@ def test_observations_of_the_second_task_follow_the_kept_normaliser():
     assert float(agent.normalizer.state_dict()["count"]) == pytest.approx(count + 128)
     assert np.isfinite(agent.recent_returns).all()
     agent.close()
+
+
+def _hand_made_transfer_run(path):
+    """A transfer run of 200 steps (switch at 100) with episodes of known returns."""
+    path.mkdir()
+    config = {"algo": "sa", "env": "dmc-transfer:cartpole", "seed": 0, "steps": 200}
+    (path / "config.json").write_text(json.dumps({**config, "num_envs": 1, "hparams": {}}))
+    first, second = "dmc:cartpole/balance", "dmc:cartpole/balance_sparse"
+    lines = ["step,task,kind,episode_return,episode_length"]
+    lines += [f"{step},{first},episode,{step / 10},10" for step in range(10, 101, 10)]
+    lines += [f"100,{first},update,,"]
+    lines += [f"{step},{second},episode,{-step},10" for step in range(110, 201, 10)]
+    lines += [f"200,{second},update,,"]
+    (path / "progress.csv").write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_tables_and_curves_read_each_task_of_a_transfer_run(tmp_path):
+    from seqpgm.rl.analysis import final_returns, learning_curves
+
+    run = _hand_made_transfer_run(tmp_path / "run")
+    final = final_returns([run], at=200, window=3).set_index("env")
+    first = final.loc["dmc-transfer:cartpole [1: cartpole/balance]"]
+    second = final.loc["dmc-transfer:cartpole [2: cartpole/balance_sparse]"]
+    assert first["at"] == 100 and first["reached"] and second["at"] == 200 and second["reached"]
+    assert first["final_return"] == pytest.approx((8 + 9 + 10) / 3)  # the end of task 1
+    assert second["final_return"] == pytest.approx(-(180 + 190 + 200) / 3)
+    early = final_returns([run], at=150, window=3).set_index("env")
+    assert early.loc["dmc-transfer:cartpole [1: cartpole/balance]", "at"] == 100
+    early_second = early.loc["dmc-transfer:cartpole [2: cartpole/balance_sparse]", "final_return"]
+    assert early_second == pytest.approx(-(130 + 140 + 150) / 3)
+    curves = learning_curves([run], window=1, points=11)
+    by_env = dict(tuple(curves.groupby("env")))
+    second_curve = by_env["dmc-transfer:cartpole [2: cartpole/balance_sparse]"]
+    assert second_curve["step"].min() == 110 and second_curve["mean"].max() == -110
+    assert by_env["dmc-transfer:cartpole [1: cartpole/balance]"]["step"].max() == 100

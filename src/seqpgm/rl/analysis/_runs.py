@@ -1,8 +1,15 @@
 """Reading run directories: each run's settings from its ``config.json`` and its episodes and
-updates from ``progress.csv``, checked once here (never inferred from directory names)."""
+updates from ``progress.csv``, checked once here (never inferred from directory names).
+
+A transfer run (``dmc-transfer:NAME``, thesis §3.2) is read as two parts, one per task, each
+a :class:`Run` whose ``env`` names the pair and the task (``dmc-transfer:cheetah [2:
+cheetah/backward]``) and whose progress holds that task's rows: curves and tables then show
+each task on its own, and a table takes the first task's value at the switch.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Iterable, Sequence
@@ -40,6 +47,9 @@ class Run:
     steps_planned: int
     hparams: dict[str, Any]
     progress: pd.DataFrame
+    part_end: int | None = None
+    """The step at which this part of a transfer run ends (its first task: the switch);
+    None for a run on one task and for a transfer run's second part."""
 
     @property
     def steps_reached(self) -> int:
@@ -121,24 +131,38 @@ def load_runs(
         seen[key] = path
     labels = [str(name) for name in label_by]
     runs: list[Run] = []
+    from seqpgm.rl.envs.transfer import is_transfer_id, switch_step, transfer_pair
+
     labelled: set[str] = set()
     for path in paths:
         config = read_config(path)
         label, used = _label(config["algo"], config["hparams"], labels)
         labelled |= used
-        runs.append(
-            Run(
-                path=path,
-                env=config["env"],
-                algo=config["algo"],
-                label=label,
-                seed=config["seed"],
-                num_envs=config["num_envs"],
-                steps_planned=config["steps"],
-                hparams=config["hparams"],
-                progress=_read_progress(path / "progress.csv"),
-            )
+        run = Run(
+            path=path,
+            env=config["env"],
+            algo=config["algo"],
+            label=label,
+            seed=config["seed"],
+            num_envs=config["num_envs"],
+            steps_planned=config["steps"],
+            hparams=config["hparams"],
+            progress=_read_progress(path / "progress.csv"),
         )
+        if not is_transfer_id(run.env):
+            runs.append(run)
+            continue
+        switch = switch_step(run.steps_planned)
+        for number, (task, end) in enumerate(
+            zip(transfer_pair(run.env), (switch, None), strict=True), start=1
+        ):
+            rows = run.progress[run.progress["task"] == task].reset_index(drop=True)
+            name = task.removeprefix("dmc:")
+            runs.append(
+                dataclasses.replace(
+                    run, env=f"{run.env} [{number}: {name}]", progress=rows, part_end=end
+                )
+            )
     for name in labels:
         if name not in labelled:
             raise InputError(
@@ -230,6 +254,7 @@ def _read_progress(path: Path) -> pd.DataFrame:
             "step": step,
             "kind": kind,
             "episode_return": np.where(kind == "episode", episode_return, np.nan),
+            "task": table["task"].to_numpy() if "task" in table.columns else "",
         }
     )
 

@@ -75,14 +75,15 @@ def learning_curves(
     if band not in BANDS:
         raise InputError(f"band must be one of {', '.join(BANDS)}, got {band!r}")
     runs = load_runs(run_dirs, label_by)
-    smoothed = {run.path: _smoothed_curve(run, window) for run in runs}
+    # by (path, env): the two tasks of a transfer run are two runs of one directory
+    smoothed = {(run.path, run.env): _smoothed_curve(run, window) for run in runs}
     algo_of = {run.label: run.algo for run in runs}
     frames = []
     for env in unique_in_order(run.env for run in runs):
         of_env = [run for run in runs if run.env == env]
-        grid = _grid([smoothed[run.path] for run in of_env], points)
+        grid = _grid([smoothed[run.path, run.env] for run in of_env], points)
         for label in ordered_labels((run.label for run in of_env), algo_of):
-            group = [smoothed[run.path] for run in of_env if run.label == label]
+            group = [smoothed[run.path, run.env] for run in of_env if run.label == label]
             frames.append(_group_curve(env, algo_of[label], label, grid, group))
     curves = pd.concat(frames, ignore_index=True)
     curves["lower"] = curves["mean"] - curves[band]

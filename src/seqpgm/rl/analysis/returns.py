@@ -32,7 +32,8 @@ def final_returns(
     run_dirs : iterable of path-like
         Run directories (see :func:`read_runs`).
     at : int
-        The step of the table (the thesis: 1 000 000), ≥ 1.
+        The step of the table (the thesis: 1 000 000), ≥ 1. The first task of a transfer
+        run is read at the switch (or at ``at``, if earlier): the value at the end of each task.
     window : int
         The final return is the mean return of the last ``window`` training episodes that
         finished at or before ``at`` (of all of them when fewer finished), ≥ 1.
@@ -74,6 +75,8 @@ def final_returns(
 
 
 def _final_row(run: Run, at: int, window: int, upside_down: bool, episodes: int) -> dict[str, Any]:
+    if run.part_end is not None:  # a transfer run's first task: its value at the switch
+        at = min(at, run.part_end)
     finished = run.episodes[run.episodes["step"] <= at].tail(window)
     row: dict[str, Any] = {
         "run": str(run.path),
