@@ -1,0 +1,326 @@
+"""RL sweeps: env × algo × seed grids of ``seqpgm rl train`` runs (``seqpgm rl sweep``).
+
+The config (``experiments/mujoco.toml`` is one)::
+
+    [grid]                      # required
+    envs = ["HalfCheetah-v5", "dmc:cheetah/run"]
+    algos = ["ppo", "sa"]
+    seeds = [0, 1, 2]
+    steps = 1_000_000
+    snapshot_every = 100_000    # optional, as `rl train --snapshot-every`
+    checkpoint_every = 5        # optional, as `rl train --checkpoint-every`
+
+    [num_envs]                  # optional: parallel environments per env (default 1)
+    "HalfCheetah-v5" = 4
+
+    [num_envs_by_algo]          # optional: per algorithm, overriding [num_envs]
+    ppo = 1
+
+    [hparams]                   # optional: hyper-parameters of every algorithm …
+    rollout_length = 2048
+    [hparams.sa]                # … and of one, overriding them
+    num_skills = 4
+
+A run is named ``ENV_ALGO_sSEED`` (``HalfCheetah-v5_sa_s0``, ``dmc-cheetah-run_ppo_s1``) and
+is an ordinary ``rl train`` run directory; runs start seed by seed, so that a grid stopped
+early has every (env, algo) pair at least once.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from seqpgm._util.keys import check_known_keys
+from seqpgm.errors import ConfigError, SeqpgmError
+from seqpgm.sweep.plan import SweepPlan, SweepRun, read_sweep_config, run_name
+
+__all__ = ["plan_rl_sweep", "read_rl_results", "train_run"]
+
+_TABLES = ("grid", "num_envs", "num_envs_by_algo", "hparams")
+_GRID_REQUIRED = ("envs", "algos", "seeds", "steps")
+_RESULT_COLUMNS = ("steps", "episodes", "final_return")
+_LAST_EPISODES = 20  # the final return of tables 3.1-3.2: the mean of the last 20 episodes
+
+
+def plan_rl_sweep(config: Path, out: Path) -> SweepPlan:
+    """The checked runs of an RL sweep config for the sweep directory ``out``.
+
+    Every algorithm's hyper-parameters are checked against its config class and every env id
+    is built once, so a typo anywhere in the grid is refused before any run starts; a run
+    directory that ``out`` already holds must be a run of the same settings.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file, the table and the key or value that is wrong, or the run directory
+        that does not match the config.
+    """
+    from seqpgm.rl.training import DEFAULT_CHECKPOINT_EVERY
+
+    # the defaults of `rl train`, written into each run's arguments so that a run found in
+    # --out can be compared with the config
+    defaults = {"snapshot_every": 100_000, "checkpoint_every": DEFAULT_CHECKPOINT_EVERY}
+    tables = read_sweep_config(config)
+    where = str(config)
+    check_known_keys(tables, _TABLES, f"{where}: tables", what="table")
+    grid = _table(tables, "grid", where, required=True)
+    missing = [key for key in _GRID_REQUIRED if key not in grid]
+    if missing:
+        raise ConfigError(
+            f"{where}: [grid] needs {', '.join(missing)} (a list of each, steps: an int)"
+        )
+    check_known_keys(grid, [*_GRID_REQUIRED, *defaults], f"{where}: [grid]")
+    envs = _names(grid["envs"], f"{where}: grid.envs")
+    algos = _algos(grid["algos"], f"{where}: grid.algos")
+    seeds = _seeds(grid["seeds"], f"{where}: grid.seeds")
+    steps = _positive_int(grid["steps"], f"{where}: grid.steps")
+    every = {
+        key: _positive_int(grid.get(key, value), f"{where}: grid.{key}")
+        for key, value in defaults.items()
+    }
+    num_envs = _per_name(tables, "num_envs", envs, where)
+    num_envs_by_algo = _per_name(tables, "num_envs_by_algo", algos, where)
+    hparams = _hparams(tables, algos, where)
+    _check_distinct_names(envs, where)
+    _check_envs(envs, where)
+
+    runs = []
+    for seed in seeds:
+        for env in envs:
+            for algo in algos:
+                arguments = {
+                    "algo": algo,
+                    "env": env,
+                    "seed": seed,
+                    "steps": steps,
+                    "num_envs": num_envs_by_algo.get(algo, num_envs.get(env, 1)),
+                    "hparams": hparams[algo],
+                    **every,
+                }
+                name = run_name(env, algo, f"s{seed}")
+                finished = _existing_run(out / name, arguments)
+                threads = int(hparams[algo].get("num_threads", 1))
+                cpus = max(arguments["num_envs"], threads)
+                runs.append(SweepRun(name, f"{__name__}:train_run", arguments, cpus, finished))
+    return SweepPlan(runs, _RESULT_COLUMNS, read_rl_results, source=where)
+
+
+def train_run(run_dir: Path, echo: Callable[[str], None], **arguments: Any) -> None:
+    """A sweep worker's target: train (or resume) the run in ``run_dir`` to its end.
+
+    ``arguments`` are those of :func:`seqpgm.rl.training.train`: algo, env, seed, steps,
+    num_envs, hparams, snapshot_every, checkpoint_every. A run found finished (by another
+    sweep, since this one was planned) is left as it is.
+    """
+    from seqpgm.rl.training import train
+
+    if _finished(run_dir, arguments["steps"]):
+        echo(f"{run_dir} is finished already")
+        return
+    resume = (run_dir / "config.json").is_file()
+    summary = train(out=run_dir, resume=resume, progress=False, echo=echo, **arguments)
+    echo(
+        f"{summary['steps']} steps, {summary['episodes']} episodes, mean return of the last "
+        f"{summary['final_return_episodes']} episodes {summary['final_return_20']:.2f}"
+    )
+
+
+def read_rl_results(run_dir: Path) -> dict[str, Any]:
+    """``steps`` (the last step in progress.csv), ``episodes`` (finished training episodes)
+    and ``final_return`` (the mean return of the last 20 of them; None before the first)."""
+    path = run_dir / "progress.csv"
+    if not path.is_file():
+        return {"steps": 0, "episodes": 0, "final_return": None}
+    steps, returns = 0, []
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            for row in csv.DictReader(handle):
+                steps = int(row["step"])
+                if row["kind"] == "episode":
+                    returns.append(float(row["episode_return"]))
+    except (OSError, KeyError, ValueError, csv.Error) as exc:
+        raise SeqpgmError(f"{path} cannot be read: {exc!r}") from None
+    recent = returns[-_LAST_EPISODES:]
+    final = math.fsum(recent) / len(recent) if recent else None
+    return {"steps": steps, "episodes": len(returns), "final_return": final}
+
+
+def _table(tables: dict[str, Any], name: str, where: str, required: bool = False) -> dict[str, Any]:
+    if name not in tables:
+        if required:
+            raise ConfigError(f"{where} has no [{name}] table (envs, algos, seeds, steps)")
+        return {}
+    table = tables[name]
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: {name} must be a table ([{name}]), got {table!r}")
+    return table
+
+
+def _names(values: Any, where: str) -> list[str]:
+    if (
+        not isinstance(values, list)
+        or not values
+        or not all(isinstance(v, str) and v for v in values)
+    ):
+        raise ConfigError(f"{where} must be a non-empty list of names, got {values!r}")
+    twice = sorted({v for v in values if values.count(v) > 1})
+    if twice:
+        raise ConfigError(f"{where} lists {', '.join(map(repr, twice))} more than once")
+    return list(values)
+
+
+def _algos(values: Any, where: str) -> list[str]:
+    from seqpgm.rl._registry import ALGORITHM_PATHS
+
+    algos = _names(values, where)
+    check_known_keys(algos, ALGORITHM_PATHS, where, what="algorithm")
+    return algos
+
+
+def _seeds(values: Any, where: str) -> list[int]:
+    from seqpgm.rl.envs.make import SEED_LIMIT
+
+    ok = (
+        isinstance(values, list)
+        and values
+        and all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 <= v < SEED_LIMIT for v in values
+        )
+    )
+    if not ok:
+        raise ConfigError(
+            f"{where} must be a non-empty list of integers in [0, 2**32), got {values!r}"
+        )
+    if len(set(values)) != len(values):
+        raise ConfigError(f"{where} lists a seed more than once: {values!r}")
+    return list(values)
+
+
+def _positive_int(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ConfigError(f"{where} must be an integer ≥ 1, got {value!r}")
+    return value
+
+
+def _per_name(tables: dict[str, Any], name: str, valid: list[str], where: str) -> dict[str, int]:
+    """A table of positive ints keyed by the grid's envs or algos (a key outside the grid is a
+    typo, not a setting to ignore)."""
+    table = _table(tables, name, where)
+    check_known_keys(table, valid, f"{where}: [{name}]", what="grid name")
+    return {key: _positive_int(value, f"{where}: {name}.{key!r}") for key, value in table.items()}
+
+
+def _hparams(tables: dict[str, Any], algos: list[str], where: str) -> dict[str, dict[str, Any]]:
+    """Each algorithm's hyper-parameters: [hparams]'s plain keys, then its own sub-table;
+    checked against its config class."""
+    from seqpgm.rl._registry import ALGORITHM_PATHS
+    from seqpgm.rl.algos import ALGORITHMS
+
+    table = _table(tables, "hparams", where)
+    shared = {key: value for key, value in table.items() if key not in ALGORITHM_PATHS}
+    for key, value in shared.items():
+        if isinstance(value, dict):
+            check_known_keys([key], algos, f"{where}: [hparams.{key}]", what="algorithm")
+    by_algo = {key: value for key, value in table.items() if key in ALGORITHM_PATHS}
+    check_known_keys(by_algo, algos, f"{where}: [hparams] sub-tables", what="algorithm of the grid")
+    merged = {}
+    for algo in algos:
+        own = by_algo.get(algo, {})
+        if not isinstance(own, dict):
+            raise ConfigError(
+                f"{where}: hparams.{algo} must be a table ([hparams.{algo}]), got {own!r}"
+            )
+        values = {**shared, **own}
+        ALGORITHMS[algo].config_class.from_dict(
+            values, where=f"{where}: hyper-parameters of {algo}"
+        )
+        merged[algo] = values
+    return merged
+
+
+def _check_envs(envs: list[str], where: str) -> None:
+    """Build each env once (a second or so each), so that an unknown id fails the sweep up
+    front; a transfer id (``dmc-transfer:PAIR``) is checked as its two tasks."""
+    from seqpgm.rl.envs import make_env
+    from seqpgm.rl.envs.transfer import is_transfer_id, transfer_pair
+
+    for env_id in envs:
+        try:
+            tasks = transfer_pair(env_id) if is_transfer_id(env_id) else (env_id,)
+            for task in tasks:
+                make_env(task, 0, 1).close()
+        except SeqpgmError as exc:
+            raise ConfigError(f"{where}: grid.envs: {exc}") from None
+
+
+def _check_distinct_names(envs: list[str], where: str) -> None:
+    """Two env ids that differ only in characters a directory name cannot hold would share
+    their runs' directories."""
+    seen: dict[str, str] = {}
+    for env in envs:
+        name = run_name(env)
+        if name in seen:
+            raise ConfigError(
+                f"{where}: envs {seen[name]!r} and {env!r} give the same run directory names "
+                f"({name}_…); keep one of them"
+            )
+        seen[name] = env
+
+
+_COMPARED = ("algo", "env", "seed", "num_envs", "snapshot_every", "checkpoint_every")
+
+
+def _existing_run(run_dir: Path, arguments: dict[str, Any]) -> bool:
+    """Whether the run is finished already; a directory that holds another run (different
+    settings), or files that are not a run, is refused."""
+    from seqpgm.rl.algos import ALGORITHMS
+
+    if not run_dir.exists():
+        return False
+    if not run_dir.is_dir():
+        raise ConfigError(f"{run_dir} is in the way of a run of the sweep and not a directory")
+    config_path = run_dir / "config.json"
+    if not config_path.is_file():
+        if any(run_dir.iterdir()):
+            raise ConfigError(
+                f"{run_dir} holds files but no config.json: it is not a run; move it away"
+            )
+        return False  # created by a worker that stopped before the run began
+    try:
+        saved = json.loads(config_path.read_text(encoding="utf-8"))
+        differ = [key for key in _COMPARED if saved[key] != arguments[key]]
+        config_class = ALGORITHMS[arguments["algo"]].config_class
+        if not differ and config_class.from_dict(saved["hparams"] or {}).to_dict() != (
+            config_class.from_dict(arguments["hparams"]).to_dict()
+        ):
+            differ.append("hparams")
+        saved_steps = saved["steps"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{config_path} cannot be read as a run's config: {exc!r}") from None
+    if differ:
+        shown = ", ".join(
+            f"{key} = {saved.get(key)!r} (the config: {arguments[key]!r})" for key in differ
+        )
+        raise ConfigError(
+            f"{run_dir} is a run of other settings: {shown}; use another --out, or move the "
+            "run away"
+        )
+    if saved_steps > arguments["steps"]:
+        raise ConfigError(
+            f"{run_dir} was planned for {saved_steps} steps, the config gives "
+            f"{arguments['steps']}; steps may only grow"
+        )
+    return _finished(run_dir, arguments["steps"])
+
+
+def _finished(run_dir: Path, steps: int) -> bool:
+    """``final.pt`` is there and the run's config.json planned at least ``steps``."""
+    if not (run_dir / "final.pt").is_file():
+        return False
+    saved = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))
+    return int(saved["steps"]) >= steps
