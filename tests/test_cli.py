@@ -32,6 +32,8 @@ COMMANDS = [
     ["market", "validate"],
     ["market", "train"],
     ["market", "evaluate"],
+    ["market", "table"],
+    ["market", "consistency"],
 ]
 
 

@@ -79,8 +79,8 @@ def test_bad_settings_are_config_errors(market, tmp_path, extra, message):
 
 
 def test_unknown_models_are_refused():
-    with pytest.raises(ConfigError, match=r"model must be one of .*mmpl, trend\+multi"):
-        TrainConfig(data="x", model="mmpl-mrf")
+    with pytest.raises(ConfigError, match=r"model must be one of .*mmpl, trend\+multi.*mmpl-mrf"):
+        TrainConfig(data="x", model="mmpl-crf")
 
 
 def test_resume_with_other_task_weights_loses_nothing(market, tmp_path):

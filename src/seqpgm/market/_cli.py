@@ -1,4 +1,4 @@
-"""``seqpgm market …`` commands: validate, synth, train, evaluate."""
+"""``seqpgm market …`` commands: validate, synth, train, evaluate, table, consistency."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ app = typer.Typer(
 
 
 class ModelName(StrEnum):
-    """Models of table 5.2: the baselines, MMPL (§5.2.1) and its two ablations."""
+    """Models of table 5.2: the baselines, MMPL (§5.2.1), its two ablations, and with the MRF."""
 
     lstm = "lstm"
     alstm = "alstm"
@@ -24,6 +24,30 @@ class ModelName(StrEnum):
     mmpl = "mmpl"
     trend_multi = "trend+multi"
     volat_multi = "volat+multi"
+    mmpl_mrf = "mmpl-mrf"
+    darnn_mrf = "darnn-mrf"
+
+
+class EnvelopeSharing(StrEnum):
+    """One envelope for all sectors (the thesis) or one per sector."""
+
+    shared = "shared"
+    per_sector = "per_sector"
+
+
+class ConsistencyScale(StrEnum):
+    """Normalisations of c_ij to [−1, 1] (see seqpgm.market.consistency)."""
+
+    bound = "bound"
+    minmax = "minmax"
+
+
+class TableFormat(StrEnum):
+    """Output formats of ``seqpgm market table``."""
+
+    markdown = "markdown"
+    csv = "csv"
+    latex = "latex"
 
 
 class FeatureSet(StrEnum):
@@ -116,12 +140,24 @@ def train(
     out: Annotated[Path, typer.Option(help="Run directory.")],
     model: Annotated[
         ModelName,
-        typer.Option(help="A baseline, MMPL (multi-task, §5.2.1) or an MMPL ablation."),
+        typer.Option(
+            help="A baseline, MMPL (multi-task, §5.2.1), an MMPL ablation, or mmpl-mrf / "
+            "darnn-mrf: the network on the training days, then the sector MRF fitted on its "
+            "validation logits (§5.2.2, §5.6.1)."
+        ),
     ] = ModelName.darnn,
     features: Annotated[FeatureSet, typer.Option(help="Feature set.")] = FeatureSet.market,
     epochs: Annotated[int, typer.Option(min=1, help="Training epochs.")] = 5,
     sectors: Annotated[
-        Path | None, typer.Option(help="Sectors file symbol, sector[, weight].")
+        str | None,
+        typer.Option(
+            help="Sectors file symbol, sector[, weight], or 'auto': clusters of the training "
+            "days' return correlations (written to RUN/auto_sectors.csv). The MRF's cliques."
+        ),
+    ] = None,
+    n_sectors: Annotated[
+        int | None,
+        typer.Option(min=1, help="Clusters of --sectors auto (default: the largest gap)."),
     ] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out.")] = False,
     lag: Annotated[int, typer.Option(min=1, help="Window length in bars.")] = 20,
@@ -152,7 +188,23 @@ def train(
         float | None,
         typer.Option(help="Input dropout (default: 0.2 for MMPL as in §5.6.1, 0 for baselines)."),
     ] = None,
-    val_fraction: Annotated[float, typer.Option(help="Share of days for validation.")] = 0.0,
+    val_fraction: Annotated[
+        float | None,
+        typer.Option(
+            help="Share of days for validation (default 0; 0.1 for the MRF models, which fit "
+            "stage 2 on them: 80/10/10)."
+        ),
+    ] = None,
+    mrf_lines: Annotated[
+        int | None, typer.Option(min=1, help="MRF models: K lines per envelope (10).")
+    ] = None,
+    mrf_c: Annotated[
+        float | None, typer.Option(help="MRF models: slack weight C of the LSSVM (1000).")
+    ] = None,
+    mrf_envelopes: Annotated[
+        EnvelopeSharing | None,
+        typer.Option(help="MRF models: one envelope for all sectors (shared) or per sector."),
+    ] = None,
     test_fraction: Annotated[float, typer.Option(help="Share of days for testing.")] = 0.2,
     seed: Annotated[int, typer.Option(min=0, help="Seed.")] = 0,
     policy: Annotated[
@@ -186,7 +238,8 @@ def train(
         data=str(data),
         model=model.value,
         features=features.value,
-        sectors=None if sectors is None else str(sectors),
+        sectors=sectors,
+        n_sectors=n_sectors,
         epochs=epochs,
         lag=lag,
         labels=labels.value,
@@ -199,6 +252,9 @@ def train(
         lr=lr,
         test_fraction=test_fraction,
         val_fraction=val_fraction,
+        mrf_lines=mrf_lines,
+        mrf_c=mrf_c,
+        mrf_envelopes=None if mrf_envelopes is None else mrf_envelopes.value,
         seed=seed,
         policy=LoadPolicy.parse(policy).to_dict(),
         tz=tz,
@@ -229,6 +285,46 @@ def evaluate(
     from seqpgm.market.training import evaluate as run_evaluation
 
     run_evaluation(run, data, split.value, out, echo=typer.echo, tz=tz)
+
+
+@app.command("table")
+def table(
+    runs: Annotated[list[Path], typer.Argument(help="Run directories written by `train`.")],
+    format: Annotated[TableFormat, typer.Option(help="Output format.")] = TableFormat.markdown,
+) -> None:
+    """Table 5.2's layout: models × datasets, accuracy / precision / recall / F1 (%).
+
+    Runs are grouped by what their own config.json and metrics.json say (model, features,
+    settings; the dataset by its data source), never by directory names; several seeds of a
+    group give mean ± std (n). The majority-class baseline gets a row; the best model of each
+    column is in bold.
+    """
+    from seqpgm.market.table import format_runs_table, read_runs
+
+    typer.echo(format_runs_table(read_runs(runs), format.value))
+
+
+@app.command("consistency")
+def consistency(
+    run: Annotated[Path, typer.Argument(help="Run directory of an MRF model.")],
+    sector: Annotated[str, typer.Option(help="The sector whose symbols are compared.")],
+    out: Annotated[Path, typer.Option(help="The PNG to write.")],
+    interval: Annotated[int, typer.Option(min=1, help="P, steps per interval (§5.4.3: 9).")] = 9,
+    scale: Annotated[
+        ConsistencyScale,
+        typer.Option(
+            help="bound: 1 − 2‖d_ij‖₁ / steps, one scale for all panels; minmax: per panel."
+        ),
+    ] = ConsistencyScale.bound,
+) -> None:
+    """Fig. 5.3: consistency heatmaps of truth, model and model + MRF over one sector.
+
+    c_ij = −‖d_ij‖₁, d_ij^n the difference of the up counts of symbols i and j in the n-th
+    interval of P test steps (§5.4.3), normalised to [−1, 1]; symbols by index weight.
+    """
+    from seqpgm.market.consistency import consistency_figure
+
+    typer.echo(consistency_figure(run, sector, out, interval, scale.value))
 
 
 def run_market_demo(out: Path, epochs: int = 2) -> dict:

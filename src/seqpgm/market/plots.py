@@ -6,10 +6,13 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
 from seqpgm._util.io import atomic_write
 from seqpgm.errors import DependencyError
 
-__all__ = ["save_curves"]
+__all__ = ["save_consistency", "save_curves", "save_envelopes"]
 
 
 def _pyplot():
@@ -61,3 +64,87 @@ def save_curves(
         return atomic_write(path, write)
     finally:
         plt.close(fig)
+
+
+def _save(fig, path: str | os.PathLike[str]) -> Path:
+    plt = _pyplot()
+
+    def write(tmp: Path) -> None:
+        fig.savefig(tmp, format="png", dpi=100)
+
+    try:
+        return atomic_write(path, write)
+    finally:
+        plt.close(fig)
+
+
+def save_envelopes(
+    path: str | os.PathLike[str], envelopes: Sequence, labels: Sequence[str], title: str = ""
+) -> Path:
+    """The learned lower linear envelope(s) ψ(W) over W ∈ [0, 1] (eq. 4.16), with their lines.
+
+    Parameters
+    ----------
+    path : path-like
+        The PNG to write (atomically).
+    envelopes : sequence of LowerLinearEnvelope
+        One (shared) or one per sector.
+    labels : sequence of str
+        Legend entry of each.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    w = np.linspace(0.0, 1.0, 201)
+    for envelope, label in zip(envelopes, labels, strict=True):
+        (line,) = ax.plot(w, envelope(w), lw=2, label=label)
+        if len(envelopes) == 1:  # the K lines too, when one envelope leaves room for them
+            for a, b in zip(envelope.a, envelope.b, strict=True):
+                ax.plot(w, a * w + b, lw=0.6, ls=":", color=line.get_color())
+            values = envelope(w)
+            span = float(values.max() - values.min()) or 1.0
+            ax.set_ylim(values.min() - 0.2 * span, values.max() + 0.2 * span)
+    ax.set(xlabel="W = weighted share of 'up' in the clique", ylabel="ψ(W)", title=title)
+    ax.grid(alpha=0.3)
+    if len(envelopes) <= 12:
+        ax.legend(fontsize="small")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def save_consistency(
+    path: str | os.PathLike[str],
+    matrices: Mapping[str, NDArray[np.float64]],
+    symbols: Sequence[str],
+    title: str = "",
+    vmin: float = -1.0,
+) -> Path:
+    """Heatmaps of consistency matrices side by side (fig. 5.3), one colour scale for all.
+
+    Parameters
+    ----------
+    path : path-like
+        The PNG to write (atomically).
+    matrices : mapping of str to ndarray, shape (S, S)
+        Panel title → c_ij normalised to [−1, 1].
+    symbols : sequence of str, shape (S,)
+        Axis labels.
+    vmin : float
+        Lower end of the colour scale (upper end 1).
+    """
+    plt = _pyplot()
+    n = len(matrices)
+    size = max(3.0, 0.25 * len(symbols) + 2.0)
+    fig, axes = plt.subplots(1, n, figsize=(size * n + 1.0, size), squeeze=False)
+    image = None
+    for ax, (name, matrix) in zip(axes[0], matrices.items(), strict=True):
+        image = ax.imshow(matrix, cmap="coolwarm", vmin=vmin, vmax=1.0)
+        ax.set_title(name)
+        ticks = np.arange(len(symbols))
+        if len(symbols) <= 40:
+            ax.set_xticks(ticks, symbols, rotation=90, fontsize="x-small")
+            ax.set_yticks(ticks, symbols, fontsize="x-small")
+    if image is not None:
+        fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="consistency c_ij")
+    if title:
+        fig.suptitle(title)
+    return _save(fig, path)

@@ -2,7 +2,9 @@
 
 The baselines train one task, the three-class (or binary) movement; MMPL and its ablations
 train several, one per step, with an optimiser each (:mod:`seqpgm.market.multitask`). Both
-write the same run directory.
+write the same run directory. The two-stage models of §5.6.1 (``darnn-mrf``, ``mmpl-mrf``)
+train their network on the training days only (stage 1), then fit the sector MRF on its logits
+of the validation days and predict the test days by MAP (stage 2, :mod:`seqpgm.market.stage2`).
 
 A run directory holds
 
@@ -20,7 +22,12 @@ A run directory holds
     One row per test sample: symbol, the bar predicted, label, prediction, probabilities.
 ``metrics.json``
     Accuracy, precision, recall and F1 with 'up' positive, pooled over all symbols of the test
-    split (table 5.2), and per symbol (and per sector with a sectors file).
+    split (table 5.2), and per symbol (and per sector with a sectors file). For the MRF models
+    these are the MRF's, with the stage-1 network's under ``without_mrf`` and the difference
+    under ``mrf_gain``.
+``mrf_head.json``, ``envelope.png``, ``auto_sectors.csv``
+    MRF models only: the fitted head (envelope lines, unary map, convergence), its envelope(s)
+    plotted, and the clusters of ``--sectors auto``.
 
 Runs are pure functions of the config and seed on CPU (for a fixed number of torch threads):
 the shuffle and dropout of epoch e are seeded by (seed, e), and a stop inside an epoch keeps
@@ -40,7 +47,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -81,11 +88,15 @@ from seqpgm.market.metrics import (
 from seqpgm.market.models import (
     DEFAULT_HIDDEN,
     MMPL_MODELS,
-    MODELS,
+    MRF_MODELS,
+    RUN_MODELS,
     build_model,
     default_dropout,
 )
 from seqpgm.market.models.mmpl import DEFAULT_HIDDEN_LOW
+
+if TYPE_CHECKING:
+    from seqpgm.market.stage2 import MRFStage
 
 __all__ = [
     "RUN_FILES",
@@ -93,6 +104,7 @@ __all__ = [
     "TrainConfig",
     "evaluate",
     "load_run",
+    "predict_logits",
     "predict_proba",
     "resume_command",
     "train",
@@ -105,12 +117,22 @@ RUN_FILES = (
     "curves.png",
     "predictions.parquet",
     "metrics.json",
+    "mrf_head.json",
+    "envelope.png",
+    "auto_sectors.csv",
 )
+AUTO_SECTORS = "auto"
+"""``sectors`` value asking for cliques clustered from the training days' return correlations."""
+MRF_VAL_FRACTION = 0.1
+"""Validation share of the MRF models by default: the author's code split days 80/10/10."""
+_MRF_DEFAULTS = {"mrf_lines": 10, "mrf_c": 1000.0, "mrf_envelopes": "shared"}
+_ENVELOPE_SHARING = ("shared", "per_sector")
 _FORMAT = "seqpgm.market.checkpoint/1"
 _CHECKPOINT_KEYS = {
     "epoch", "model", "optimizer", "history", "best", "best_epoch", "best_score", "scaler",
 }  # fmt: skip
 _LABEL_KINDS = ("three", "binary")
+_TABLE_METRICS = ("accuracy", "precision", "recall", "f1")
 Echo = Callable[[str], None]
 
 
@@ -122,11 +144,18 @@ class TrainConfig:
     ----------
     data : str
         Bar file or directory (see :func:`~seqpgm.market.load_bars`).
-    model : {'lstm', 'alstm', 'darnn', 'mmpl', 'trend+multi', 'volat+multi'}
-        A baseline of table 5.2, MMPL (§5.2.1) or one of its ablations.
+    model : {'lstm', 'alstm', 'darnn', 'mmpl', 'trend+multi', 'volat+multi', 'darnn-mrf', \
+'mmpl-mrf'}
+        A baseline of table 5.2, MMPL (§5.2.1), one of its ablations, or a two-stage model:
+        the network, then the sector MRF on its logits (§5.2.2, §5.6.1).
     features : {'market', 'indicator'}
     sectors : str, optional
-        Sectors file: checked, recorded, and used for per-sector metrics.
+        Sectors file: checked, recorded, and used for per-sector metrics and as the MRF's
+        cliques; ``'auto'``: cliques clustered from the training days' return correlations
+        (:mod:`seqpgm.market.auto_sectors`). The MRF models need one.
+    n_sectors : int, optional
+        Clusters of ``sectors='auto'``; by default where the dendrogram's merge heights jump
+        most.
     epochs : int
     lag : int
         Window length (thesis: 20).
@@ -151,8 +180,14 @@ class TrainConfig:
     lr, weight_decay : float
         Adam's step size (the thesis gives none) and L2 penalty.
     test_fraction, val_fraction : float
-        Days kept for testing (thesis 0.2) and for validation (0: none; otherwise the epoch
-        with the best validation accuracy is the one evaluated).
+        Days kept for testing (thesis 0.2) and for validation, the days just before the test
+        days (0: none; otherwise the epoch with the best validation accuracy is the one
+        evaluated). The MRF models fit stage 2 on the validation days (default 0.1, so
+        80/10/10 as the author's code) and evaluate stage 1's last epoch: stage 1 never
+        uses them.
+    mrf_lines, mrf_c, mrf_envelopes : optional
+        MRF models only: K lines per envelope (default 10), the slack weight C of eq. 4.34
+        (1000) and ``'shared'`` (one envelope, the thesis) or ``'per_sector'``.
     seed : int
     policy : dict of str to str
         :class:`~seqpgm.market.LoadPolicy` settings; the ones not given take their defaults.
@@ -167,6 +202,7 @@ class TrainConfig:
     model: str = "darnn"
     features: str = "market"
     sectors: str | None = None
+    n_sectors: int | None = None
     epochs: int = 5
     lag: int = 20
     labels: str = "three"
@@ -180,14 +216,17 @@ class TrainConfig:
     lr: float = 3e-3
     weight_decay: float = 0.0
     test_fraction: float = 0.2
-    val_fraction: float = 0.0
+    val_fraction: float | None = None
+    mrf_lines: int | None = None
+    mrf_c: float | None = None
+    mrf_envelopes: str | None = None
     seed: int = 0
     policy: dict[str, str] = field(default_factory=dict)
     tz: str | None = None
     adjust: bool = False
 
     def __post_init__(self) -> None:
-        choices = {"model": MODELS, "features": FEATURE_SETS, "labels": _LABEL_KINDS}
+        choices = {"model": RUN_MODELS, "features": FEATURE_SETS, "labels": _LABEL_KINDS}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(
@@ -198,6 +237,7 @@ class TrainConfig:
         if self.hidden is not None:
             _positive_int(self.hidden, "hidden")
         self._check_multitask()
+        self._check_mrf()
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed must be an integer ≥ 0, got {self.seed!r}")
         _number(self.lr, "lr", low=0.0, strict=True)
@@ -205,7 +245,7 @@ class TrainConfig:
         _number(self.grad_clip, "grad_clip", low=0.0, strict=True)
         _number(self.tolerance, "tolerance", low=0.0)
         if self.dropout is None:
-            object.__setattr__(self, "dropout", default_dropout(self.model))
+            object.__setattr__(self, "dropout", default_dropout(self.network))
         _number(self.dropout, "dropout", low=0.0, high=1.0)
         check_zone(self.tz, "tz")
         if not isinstance(self.adjust, bool):
@@ -215,7 +255,7 @@ class TrainConfig:
 
     def _check_multitask(self) -> None:
         """The MMPL-only settings: checked, and the task weights given their default."""
-        if self.model not in MMPL_MODELS:
+        if self.network not in MMPL_MODELS:
             for name in ("hidden_low", "task_weights"):
                 if getattr(self, name) is not None:
                     raise ConfigError(
@@ -224,13 +264,67 @@ class TrainConfig:
             return
         if self.hidden_low is not None:
             _positive_int(self.hidden_low, "hidden_low")
-        weights = multitask.check_task_weights(self.task_weights, self.model)
+        weights = multitask.check_task_weights(self.task_weights, self.network)
         object.__setattr__(self, "task_weights", weights)
+
+    def _check_mrf(self) -> None:
+        """The two-stage settings: checked, and given their defaults for the MRF models."""
+        if self.n_sectors is not None:
+            if self.sectors != AUTO_SECTORS:
+                raise ConfigError(
+                    f"n_sectors applies to sectors={AUTO_SECTORS!r} only, not to sectors "
+                    f"{self.sectors!r}"
+                )
+            _positive_int(self.n_sectors, "n_sectors")
+        if not self.has_mrf:
+            for name in _MRF_DEFAULTS:
+                if getattr(self, name) is not None:
+                    raise ConfigError(
+                        f"{name} applies to {', '.join(MRF_MODELS)} only, not to {self.model}"
+                    )
+            if self.val_fraction is None:
+                object.__setattr__(self, "val_fraction", 0.0)
+            return
+        self._check_mrf_head()
+        if self.sectors is None:
+            raise ConfigError(
+                f"{self.model} needs sectors, the MRF's cliques: a sectors file (symbol, "
+                f"sector[, weight]) or {AUTO_SECTORS!r} to cluster them from return correlations"
+            )
+        if self.val_fraction is None:
+            object.__setattr__(self, "val_fraction", MRF_VAL_FRACTION)
+        if self.val_fraction == 0:
+            raise ConfigError(
+                f"{self.model} fits its MRF on the validation days, so val_fraction must be "
+                f"> 0 (default {MRF_VAL_FRACTION}: 80/10/10 with test_fraction 0.2); got 0"
+            )
+
+    def _check_mrf_head(self) -> None:
+        for name, default in _MRF_DEFAULTS.items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, default)
+        _positive_int(self.mrf_lines, "mrf_lines")
+        _number(self.mrf_c, "mrf_c", low=0.0, strict=True)
+        if self.mrf_envelopes not in _ENVELOPE_SHARING:
+            raise ConfigError(
+                f"mrf_envelopes must be one of {', '.join(_ENVELOPE_SHARING)}; got "
+                f"{self.mrf_envelopes!r}"
+            )
+
+    @property
+    def network(self) -> str:
+        """The network trained (at stage 1 for the MRF models): a name of ``MODELS``."""
+        return MRF_MODELS.get(self.model, self.model)
+
+    @property
+    def has_mrf(self) -> bool:
+        """True for the two-stage models (network + sector MRF)."""
+        return self.model in MRF_MODELS
 
     @property
     def is_multitask(self) -> bool:
-        """True for MMPL and its ablations (several tasks)."""
-        return self.model in MMPL_MODELS
+        """True for MMPL and its ablations (several tasks), MMPL+MRFs included."""
+        return self.network in MMPL_MODELS
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values, for JSON."""
@@ -302,7 +396,7 @@ def _prepare(
 
 def _model(config: TrainConfig, dataset: MarketDataset) -> nn.Module:
     return build_model(
-        config.model,
+        config.network,
         len(dataset.feature_names),
         dataset.target_index,
         config.lag,
@@ -338,10 +432,10 @@ class _Windows:
         return x, self.labels[samples]
 
 
-def predict_proba(
+def predict_logits(
     model: nn.Module, dataset: MarketDataset, samples: np.ndarray, batch_size: int = 2048
 ) -> np.ndarray:
-    """Class probabilities (N, n_classes) of ``samples`` (N,), in evaluation mode."""
+    """Logits (N, n_classes), the softmax removed (stage 2 of §5.6.1), of ``samples`` (N,)."""
     windows = _Windows(dataset, dataset.label3)
     order = torch.from_numpy(np.asarray(samples, dtype=np.int64))
     out = []
@@ -349,10 +443,23 @@ def predict_proba(
     with torch.no_grad():
         for start in range(0, order.numel(), batch_size):
             x, _ = windows.batch(order[start : start + batch_size])
-            out.append(torch.softmax(model(x), dim=1))
+            out.append(model(x))
     if not out:
         return np.zeros((0, 0), dtype=np.float32)
     return torch.cat(out).numpy()
+
+
+def _softmax(logits: np.ndarray) -> np.ndarray:
+    if logits.size == 0:
+        return logits
+    return torch.softmax(torch.from_numpy(logits), dim=1).numpy()
+
+
+def predict_proba(
+    model: nn.Module, dataset: MarketDataset, samples: np.ndarray, batch_size: int = 2048
+) -> np.ndarray:
+    """Class probabilities (N, n_classes) of ``samples`` (N,), in evaluation mode."""
+    return _softmax(predict_logits(model, dataset, samples, batch_size))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -572,6 +679,7 @@ _FLAGS = {
     "model": "--model",
     "features": "--features",
     "sectors": "--sectors",
+    "n_sectors": "--n-sectors",
     "epochs": "--epochs",
     "lag": "--lag",
     "labels": "--labels",
@@ -584,6 +692,9 @@ _FLAGS = {
     "lr": "--lr",
     "test_fraction": "--test-fraction",
     "val_fraction": "--val-fraction",
+    "mrf_lines": "--mrf-lines",
+    "mrf_c": "--mrf-c",
+    "mrf_envelopes": "--mrf-envelopes",
     "seed": "--seed",
     "tz": "--tz",
 }
@@ -599,12 +710,14 @@ def resume_command(config: TrainConfig, run: str | os.PathLike[str]) -> str:
     if (config.grad_clip, config.weight_decay) != (defaults.grad_clip, defaults.weight_decay):
         return f"seqpgm.market.train(config, {str(run)!r}, resume=True)"
     # Dropout and the task weights default per model: compare them with that model's.
-    model_defaults = TrainConfig(data=config.data, model=config.model)
+    # The MRF models have no default sectors: theirs are always given.
+    model_defaults = TrainConfig(data=config.data, model=config.model, sectors=config.sectors)
     parts = ["seqpgm market train", "--data", shlex.quote(config.data)]
     parts += ["--out", shlex.quote(str(run))]
     for name, flag in _FLAGS.items():
         value = getattr(config, name)
-        if value != getattr(defaults if name == "model" else model_defaults, name):
+        reference = defaults if name in ("model", "sectors", "n_sectors") else model_defaults
+        if value != getattr(reference, name):
             shown = ",".join(f"{w:g}" for w in value) if name == "task_weights" else str(value)
             parts += [flag, shlex.quote(shown)]
     if config.adjust:
@@ -685,8 +798,10 @@ def train(
             "interrupted while loading the data, before training: nothing was written",
             signal.SIGINT,
         ) from None
-    sectors = read_sectors(config.sectors, dataset.symbols) if config.sectors else None
-    if sectors is not None:
+    sectors, found = _training_sectors(config, bars, dataset)
+    if found is not None:
+        echo(found.describe())
+    elif sectors is not None:
         echo(sectors.describe())
     warnings = label_warnings(dataset, config.labels) + shift_warnings(dataset)
     for line in warnings:
@@ -712,6 +827,8 @@ def train(
             state = _resume(model, optimizer, config, run, echo)
         output_dir(run)
         write_json(run / "config.json", _config_json(config, described, model, sectors))
+        if found is not None:
+            _write_auto_sectors(run / AUTO_SECTORS_FILE, found, echo)
         n_params = sum(p.numel() for p in model.parameters())
         counts = dataset.counts()
         echo(
@@ -720,7 +837,61 @@ def train(
             f"test {counts['test']:,}"
         )
         _fit(model, optimizer, state, dataset, config, run, progress, echo)
-    return _finish(model, state, dataset, config, run, sectors, echo)
+    try:
+        return _finish(model, state, dataset, config, run, sectors, echo)
+    except KeyboardInterrupt:  # after the last epoch's checkpoint: stage 1 is kept
+        raise InterruptedRunError(
+            f"interrupted after training ({state.epoch} epoch(s) saved in {run / 'checkpoint.pt'})"
+            f", before the results were written; resume with: {resume_command(config, run)} "
+            "(it trains nothing again)",
+            signal.SIGINT,
+        ) from None
+
+
+AUTO_SECTORS_FILE = "auto_sectors.csv"
+
+
+def _training_sectors(
+    config: TrainConfig, bars: Bars, dataset: MarketDataset
+) -> tuple[Sectors | None, Any]:
+    """The run's sectors (file or ``auto``), and the :class:`AutoSectors` found for ``auto``."""
+    if config.sectors is None:
+        return None, None
+    if config.sectors != AUTO_SECTORS:
+        sectors = read_sectors(config.sectors, dataset.symbols)
+        if config.has_mrf:  # disjoint and complete, checked before anything is trained
+            from seqpgm.market.mrf_head import sector_assignment
+
+            sector_assignment(sectors, dataset.symbols)
+        return sectors, None
+    from seqpgm.market.auto_sectors import auto_sectors
+
+    training_days = dataset.days[dataset.day_split == SPLITS.index("train")]
+    found = auto_sectors(bars, training_days, config.n_sectors)
+    return found.sectors, found
+
+
+def _write_auto_sectors(path: Path, found: Any, echo: Echo) -> None:
+    from seqpgm.market.auto_sectors import sectors_frame
+
+    frame = sectors_frame(found.sectors)
+    atomic_write(path, lambda tmp: frame.to_csv(tmp, index=False))
+    echo(f"wrote the clusters to {path} (a sectors file: pass it as --sectors to reuse them)")
+
+
+def _run_sectors(config: TrainConfig, run: Path, symbols: tuple[str, ...]) -> Sectors | None:
+    """The sectors a trained run used: its file, or the clusters it wrote for ``auto``."""
+    if config.sectors is None:
+        return None
+    if config.sectors != AUTO_SECTORS:
+        return read_sectors(config.sectors, symbols)
+    path = run / AUTO_SECTORS_FILE
+    if not path.is_file():
+        raise DataError(
+            f"{run} was trained with --sectors auto but holds no {AUTO_SECTORS_FILE}: "
+            "resume the training to write it"
+        )
+    return read_sectors(path, symbols)
 
 
 def _resume(
@@ -769,7 +940,7 @@ def _config_json(
         "data": data,
         "model": {
             "class": type(model).__name__,
-            "hidden": config.hidden or DEFAULT_HIDDEN[config.model],
+            "hidden": config.hidden or DEFAULT_HIDDEN[config.network],
             "n_classes": config.n_classes,
             "parameters": int(sum(p.numel() for p in model.parameters())),
             **(_tasks_json(config) if config.is_multitask else {}),
@@ -786,10 +957,10 @@ def _config_json(
 
 
 def _tasks_json(config: TrainConfig) -> dict[str, Any]:
-    weights = multitask.check_task_weights(config.task_weights, config.model)
+    weights = multitask.check_task_weights(config.task_weights, config.network)
     return {
         "hidden_low": config.hidden_low or DEFAULT_HIDDEN_LOW,
-        "task_probabilities": multitask.task_probabilities(weights, config.model),
+        "task_probabilities": multitask.task_probabilities(weights, config.network),
         "regression_targets": {
             "trend": "close of the bar predicted, z-scored per symbol (training samples)",
             "volat": "std of the 10 closes ending at the bar predicted, z-scored likewise",
@@ -895,8 +1066,8 @@ def _epoch_steps(
     n_train = train_idx.numel()
     if not config.is_multitask:
         return _EpochSteps(config, windows, train_idx, _n_batches(n_train, config.batch_size))
-    weights = multitask.check_task_weights(config.task_weights, config.model)
-    probabilities = multitask.task_probabilities(weights, config.model)
+    weights = multitask.check_task_weights(config.task_weights, config.network)
+    probabilities = multitask.task_probabilities(weights, config.network)
     targets = torch.from_numpy(regression_targets(dataset).values)
     n_steps = multitask.plan_length(n_train, config.batch_size, probabilities)
     return _EpochSteps(config, windows, train_idx, n_steps, targets, probabilities)
@@ -952,7 +1123,8 @@ def _end_epoch(
     if val_idx.size:
         row["val_loss"], row["val_accuracy"] = _evaluate_split(model, dataset, val_idx, config)
         line += f" | val loss {row['val_loss']:.4f}, accuracy {row['val_accuracy']:.2%}"
-        if row["val_accuracy"] > state.best_score:
+        # The MRF models fit stage 2 on these days: stage 1 must not choose its epoch by them.
+        if row["val_accuracy"] > state.best_score and not config.has_mrf:
             state.best_score = row["val_accuracy"]
             state.best_epoch = epoch + 1
             state.best = {k: v.clone() for k, v in model.state_dict().items()}
@@ -1000,7 +1172,14 @@ def _finish(
         model.load_state_dict(state.best)
         echo(f"evaluating the weights of epoch {state.best_epoch} (best validation accuracy)")
     train_labels = _train_labels(dataset, config.labels)
-    metrics = _score(model, dataset, config, "test", run, sectors, train_labels)
+    mrf = None
+    if config.has_mrf:
+        from seqpgm.market.stage2 import run_stage2
+
+        if sectors is None:
+            raise ConfigError(f"{config.model} needs sectors, the cliques of its MRF")
+        mrf = run_stage2(model, dataset, config, sectors, run, echo)
+    metrics = _score(model, dataset, config, "test", run, sectors, train_labels, mrf)
     metrics["epoch_evaluated"] = state.best_epoch or state.epoch
     write_json(run / "metrics.json", metrics)
     for line in _summary(metrics):
@@ -1017,19 +1196,24 @@ def _score(
     out: Path,
     sectors: Sectors | None,
     train_labels: dict[str, int],
+    mrf: MRFStage | None = None,
 ) -> dict[str, Any]:
     """Predict ``split``, write predictions.parquet into ``out``, return the metrics.
 
-    ``train_labels`` (class → training samples) gives the majority-class baseline.
+    ``train_labels`` (class → training samples) gives the majority-class baseline. With
+    ``mrf`` (stage 2 on the same samples) the metrics are the MRF's, the network's alone
+    under ``without_mrf``, and predictions.parquet gains ``pred_mrf`` and ``unary_diff_mrf``.
     """
     samples = dataset.indices(split)
     if samples.size == 0:
         raise DataError(f"the {split} split of the data holds no samples")
-    probs = predict_proba(model, dataset, samples)
+    logits = mrf.logits if mrf is not None else predict_logits(model, dataset, samples)
+    probs = _softmax(logits)
     pred_class = probs.argmax(1)
     label3 = dataset.label3[samples]
     label_up = label3 == 2
-    pred_up = pred_class == config.up_class
+    network_up = pred_class == config.up_class
+    pred_up = network_up if mrf is None else mrf.pred_up.astype(bool)
     codes = dataset.sample_symbols(samples)
     symbols = np.asarray(dataset.symbols, dtype=object)
     table = pd.DataFrame(
@@ -1040,17 +1224,25 @@ def _score(
             "split": split if split != "all" else np.asarray(SPLITS)[dataset.split[samples]],
             "label3": np.asarray(LABELS)[label3],
             "label": label_up.astype(np.int8),
-            "pred": pred_up.astype(np.int8),
+            "pred": network_up.astype(np.int8),
             "prob_up": probs[:, config.up_class],
         }
     )
     if config.n_classes == 3:
         table["pred3"] = np.asarray(LABELS)[pred_class]
         table["prob_down"], table["prob_flat"] = probs[:, 0], probs[:, 1]
+    if mrf is not None:
+        table["pred_mrf"] = mrf.pred_up
+        table["unary_diff_mrf"] = mrf.unary_diff
     atomic_write(out / "predictions.parquet", lambda tmp: table.to_parquet(tmp, index=False))
     metrics: dict[str, Any] = {"split": split, **binary_metrics(label_up, pred_up)}
+    network: dict[str, Any] = metrics if mrf is None else binary_metrics(label_up, network_up)
     if config.n_classes == 3:
-        metrics["accuracy_3class"] = float((pred_class == label3).mean())
+        network["accuracy_3class"] = float((pred_class == label3).mean())
+    if mrf is not None:
+        metrics["without_mrf"] = network
+        metrics["mrf_gain"] = {k: metrics[k] - network[k] for k in _TABLE_METRICS}
+        metrics["mrf"] = mrf.report
     metrics["model"] = config.model
     metrics["features"] = config.features
     majority = max(train_labels, key=train_labels.get) if train_labels else "not up"
@@ -1087,6 +1279,15 @@ def _summary(metrics: dict[str, Any]) -> list[str]:
         f"over {metrics['n']:,} samples (up {metrics['up_rate']:.1%}, predicted up "
         f"{metrics['predicted_up_rate']:.1%})"
     ]
+    if "without_mrf" in metrics:
+        alone, gain = metrics["without_mrf"], metrics["mrf_gain"]
+        lines[0] += " with the MRF"
+        lines.append(
+            f"{metrics['split']}: accuracy {alone['accuracy']:.2%}, precision "
+            f"{alone['precision']:.2%}, recall {alone['recall']:.2%}, F1 {alone['f1']:.2%} "
+            f"without it (stage 1 alone); the MRF's gain: "
+            + ", ".join(f"{k} {100 * gain[k]:+.2f} points" for k in _TABLE_METRICS)
+        )
     if "baselines" in metrics:
         majority, up = metrics["baselines"]["majority"], metrics["baselines"]["always_up"]
         named = repr(majority["class"])
@@ -1147,7 +1348,7 @@ def load_run(run: str | os.PathLike[str]) -> Run:
         raise DataError(f"{path}: config.json or checkpoint.pt is incomplete ({exc!r})") from None
     with torch.random.fork_rng(devices=[]):
         model = build_model(
-            config.model,
+            config.network,
             n_features,
             target,
             config.lag,
@@ -1212,13 +1413,18 @@ def evaluate(
             f"{partial['batch']} of {partial['n_batches']}): these are the weights at that "
             f"point; finish it with: {resume_command(config, loaded.path)}"
         )
-    sectors = read_sectors(config.sectors, dataset.symbols) if config.sectors else None
+    sectors = _run_sectors(config, loaded.path, dataset.symbols)
     if out is None:
         own = data is None and split == "test"
         out = loaded.path if own else loaded.path / f"eval-{Path(source).stem}-{split}"
     target = output_dir(out)
     train_labels = loaded.saved["data"].get("train_labels") or _train_labels(dataset, config.labels)
-    metrics = _score(loaded.model, dataset, config, split, target, sectors, train_labels)
+    mrf = None
+    if config.has_mrf:
+        from seqpgm.market.stage2 import saved_stage
+
+        mrf = saved_stage(loaded.path, loaded.model, dataset, split)
+    metrics = _score(loaded.model, dataset, config, split, target, sectors, train_labels, mrf)
     metrics["epoch_evaluated"] = loaded.epoch_evaluated
     metrics["data"] = source
     write_json(target / "metrics.json", metrics)

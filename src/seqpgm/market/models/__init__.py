@@ -18,6 +18,9 @@ MMPL
     context vectors and the raw series. ``trend+multi`` and ``volat+multi`` are its ablations.
 build_model
     One of them by name, with the thesis' sizes.
+MRF_MODELS
+    The two-stage runs of §5.6.1 (``mmpl-mrf``, ``darnn-mrf``) and the network each trains at
+    stage 1; stage 2 (the sector MRF, :mod:`seqpgm.market.stage2`) is no ``nn.Module``.
 
 Every model returns logits without the softmax; DARNN and ALSTM also return their per-step
 context vectors (``run``).
@@ -48,6 +51,8 @@ __all__ = [
     "MMPL",
     "MMPL_MODELS",
     "MODELS",
+    "MRF_MODELS",
+    "RUN_MODELS",
     "build_model",
     "default_dropout",
 ]
@@ -56,6 +61,11 @@ BASELINES = ("lstm", "alstm", "darnn")
 MMPL_MODELS = tuple(VARIANTS)
 """MMPL and its two ablations (table 5.2): 'mmpl', 'trend+multi', 'volat+multi'."""
 MODELS = (*BASELINES, *MMPL_MODELS)
+"""The networks :func:`build_model` builds."""
+MRF_MODELS = {"mmpl-mrf": "mmpl", "darnn-mrf": "darnn"}
+"""Two-stage run name → its stage-1 network (MMPL+MRFs of table 5.2, and DARNN with the MRF)."""
+RUN_MODELS = (*MODELS, *MRF_MODELS)
+"""Every ``--model`` of ``seqpgm market train``."""
 DEFAULT_HIDDEN = {
     "lstm": 64,
     "alstm": 64,

@@ -1,0 +1,362 @@
+"""Stage 2 of the two-stage models (§5.6.1): the sector MRF fitted on the stage-1 logits.
+
+Stage 1 trains the network (DARNN, or MMPL of §5.2.1) on the training days only. Its logits
+(the softmax removed, §5.6.1) on the validation days, which it never trained on, are the
+unary features of :class:`~seqpgm.market.mrf_head.SectorMRFHead`: the latent structural SVM
+of §4.3 learns the envelope(s) and the linear map from the logits to the unary costs there,
+because on the training days the logits are over-confident. The test days are then labelled
+by MAP, all steps at once. The end-to-end sub-gradient of eq. 5.1 is not run here.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from seqpgm._util.io import write_json
+from seqpgm.errors import DataError
+from seqpgm.market.data import SPLITS, MarketDataset, Sectors, make_panel
+from seqpgm.market.mrf_head import SectorMRFHead, sector_assignment, sector_batch
+from seqpgm.mrf.envelope import LowerLinearEnvelope
+from seqpgm.mrf.learning import ConvergenceWarning
+from seqpgm.mrf.separable import separable_map
+
+if TYPE_CHECKING:
+    from torch import nn
+
+    from seqpgm.market.training import TrainConfig
+
+__all__ = [
+    "MRFStage",
+    "fit_sector_mrf",
+    "panel_arrays",
+    "predict_sector_mrf",
+    "run_stage2",
+    "saved_stage",
+]
+
+FIT_SPLIT = "val"
+_REPORT_KEYS = (
+    "lines", "C", "envelope_sharing", "n_sectors", "sectors_source", "fit_split", "fit_days",
+    "fit_steps", "fit_nodes", "converged", "n_outer", "n_inner", "fit_seconds",
+    "predict_seconds", "n_uniform_cliques",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class MRFStage:
+    """Stage 2 of a run: the fitted head and its test predictions.
+
+    Attributes
+    ----------
+    head : SectorMRFHead or None
+        None when rebuilt from a run's ``mrf_head.json`` (:func:`saved_stage`).
+    logits : ndarray of float32, shape (N, n_classes)
+        Stage-1 logits of the test samples, in the order of ``dataset.indices('test')``.
+    pred_up : ndarray of int8, shape (N,)
+        MAP labels (1 = up) of the same samples.
+    unary_diff : ndarray, shape (N,)
+        Their unary cost of 'up' minus that of 'not up' (the learned map of the logits).
+    report : dict
+        Settings, fitting and prediction figures (for ``metrics.json``).
+    """
+
+    head: SectorMRFHead | None
+    logits: NDArray[np.float32]
+    pred_up: NDArray[np.int8]
+    unary_diff: NDArray[np.float64]
+    report: dict[str, Any]
+
+
+def panel_arrays(
+    dataset: MarketDataset, split: str, logits: NDArray[np.floating]
+) -> tuple[NDArray[np.float64], NDArray[np.int8], NDArray[np.bool_], NDArray[np.int64]]:
+    """The samples of ``split`` as (step, symbol) arrays for the head.
+
+    Parameters
+    ----------
+    dataset : MarketDataset
+    split : {'train', 'val', 'test'}
+    logits : ndarray, shape (N, n_classes)
+        Of the samples ``dataset.indices(split)``, in that order.
+
+    Returns
+    -------
+    features : ndarray, shape (T, S, n_classes)
+        NaN where no sample exists.
+    labels : ndarray of int8, shape (T, S)
+        1 = up (0 where no sample exists).
+    mask : ndarray of bool, shape (T, S)
+    position : ndarray of int64, shape (M,)
+        Row of ``logits`` of every present node, in the order of ``np.nonzero(mask)``.
+    """
+    samples = dataset.indices(split)
+    panel = make_panel(dataset, split)
+    mask = panel.mask
+    row = np.full(len(dataset), -1, dtype=np.int64)
+    row[samples] = np.arange(samples.size)
+    position = row[panel.sample[mask]]
+    features = np.full((*mask.shape, logits.shape[1]), np.nan)
+    features[mask] = logits[position]
+    labels = np.zeros(mask.shape, dtype=np.int8)
+    labels[mask] = dataset.binary[panel.sample[mask]]
+    return features, labels, mask, position
+
+
+def _empty_split(dataset: MarketDataset, split: str) -> DataError:
+    days = int((dataset.day_split == SPLITS.index(split)).sum())
+    return DataError(
+        f"the {split} split holds no samples ({days} day(s)): stage 2 fits the MRF on the "
+        "validation days; raise --val-fraction or use more days"
+    )
+
+
+def fit_sector_mrf(
+    dataset: MarketDataset,
+    logits: NDArray[np.floating],
+    sectors: Sectors,
+    head: SectorMRFHead,
+) -> SectorMRFHead:
+    """Fit ``head`` on the validation samples' logits.
+
+    Parameters
+    ----------
+    dataset : MarketDataset
+    logits : ndarray, shape (N_val, n_classes)
+        Stage-1 logits of ``dataset.indices('val')``, in that order.
+    sectors : Sectors
+        Disjoint sectors covering every symbol (:func:`~seqpgm.market.sector_assignment`).
+    head : SectorMRFHead
+        Unfitted; fitted in place and returned.
+
+    Raises
+    ------
+    DataError
+        For an empty validation split, or symbols in no sector or in several.
+    """
+    if dataset.indices(FIT_SPLIT).size == 0:
+        raise _empty_split(dataset, FIT_SPLIT)
+    names, weights = sector_assignment(sectors, dataset.symbols)
+    features, labels, mask, _ = panel_arrays(dataset, FIT_SPLIT, logits)
+    return head.fit(features, labels, names, weights, mask)
+
+
+def predict_sector_mrf(
+    head: SectorMRFHead, dataset: MarketDataset, split: str, logits: NDArray[np.floating]
+) -> tuple[NDArray[np.int8], NDArray[np.float64]]:
+    """MAP labels and unary cost differences of the samples of ``split``, in their order.
+
+    Parameters
+    ----------
+    head : SectorMRFHead
+        Fitted on the same symbols.
+    dataset : MarketDataset
+    split : {'train', 'val', 'test'}
+    logits : ndarray, shape (N, n_classes)
+        Of ``dataset.indices(split)``, in that order.
+
+    Returns
+    -------
+    pred_up : ndarray of int8, shape (N,)
+    unary_diff : ndarray, shape (N,)
+    """
+    features, _, mask, position = panel_arrays(dataset, split, logits)
+    pred_up = np.empty(position.size, dtype=np.int8)
+    unary_diff = np.empty(position.size)
+    pred_up[position] = head.predict(features, mask)[mask]
+    unary_diff[position] = head.unary_diff(features, mask)[mask]
+    return pred_up, unary_diff
+
+
+def _days(dataset: MarketDataset, split: str) -> list[Any]:
+    chosen = dataset.days[dataset.day_split == SPLITS.index(split)]
+    return [str(chosen[0])[:10], str(chosen[-1])[:10], int(chosen.size)] if chosen.size else []
+
+
+def _head_json(
+    head: SectorMRFHead, dataset: MarketDataset, sectors: Sectors, n_classes: int
+) -> dict[str, Any]:
+    inputs = ["logit_not_up", "logit_up"]
+    if n_classes == 3:
+        inputs = ["logit_down", "logit_flat", "logit_up"]
+    names = head.sector_names_ if head.envelopes == "per_sector" else ("all sectors",)
+    return {
+        "unary_map": {
+            "inputs": inputs,
+            "weights": head.unary_weights_.tolist(),
+            "intercept": head.intercept_,
+            "meaning": "cost of 'up' minus cost of 'not up' = weights · logits + intercept",
+        },
+        "envelopes": [
+            {"sectors": str(name), "a": envelope.a.tolist(), "b": envelope.b.tolist()}
+            for name, envelope in zip(names, head.envelopes_, strict=True)
+        ],
+        "sector_names": [str(name) for name in head.sector_names_],
+        "assignment": {
+            symbol: [str(head.sector_names_[code]), float(weight)]
+            for symbol, code, weight in zip(
+                dataset.symbols, head.sector_codes_, head.index_weights_, strict=True
+            )
+        },
+        "sectors_source": sectors.source,
+    }
+
+
+def run_stage2(
+    model: nn.Module,
+    dataset: MarketDataset,
+    config: TrainConfig,
+    sectors: Sectors,
+    out: Path,
+    echo: Any,
+) -> MRFStage:
+    """Fit the sector MRF on the validation logits, label the test days; write its files.
+
+    Writes ``mrf_head.json`` (the head and its figures) and ``envelope.png`` into ``out``.
+
+    Parameters
+    ----------
+    model : nn.Module
+        The stage-1 network, trained.
+    dataset : MarketDataset
+    config : TrainConfig
+        An MRF model's (``mrf_lines``, ``mrf_c``, ``mrf_envelopes``, ``seed``).
+    sectors : Sectors
+    out : Path
+        The run directory.
+    echo : callable
+        Where the report lines go.
+
+    Returns
+    -------
+    MRFStage
+
+    Raises
+    ------
+    DataError
+        For an empty validation or test split, or sectors that are not disjoint or miss a
+        symbol.
+    """
+    from seqpgm.market.plots import save_envelopes
+    from seqpgm.market.training import predict_logits
+
+    val_idx, test_idx = dataset.indices(FIT_SPLIT), dataset.indices("test")
+    if val_idx.size == 0:
+        raise _empty_split(dataset, FIT_SPLIT)
+    if test_idx.size == 0:
+        raise _empty_split(dataset, "test")
+    head = SectorMRFHead(
+        n_lines=config.mrf_lines,
+        C=config.mrf_c,
+        envelopes=config.mrf_envelopes,
+        random_state=config.seed,
+    )
+    val_logits = predict_logits(model, dataset, val_idx)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        fit_sector_mrf(dataset, val_logits, sectors, head)
+    for warning in caught:
+        echo(f"warning: stage 2: {warning.message}")
+    test_logits = predict_logits(model, dataset, test_idx)
+    began = time.perf_counter()
+    pred_up, unary_diff = predict_sector_mrf(head, dataset, "test", test_logits)
+    predict_seconds = time.perf_counter() - began
+    report = {
+        "lines": config.mrf_lines,
+        "C": config.mrf_c,
+        "envelope_sharing": config.mrf_envelopes,
+        "n_sectors": len(head.sector_names_),
+        "sectors_source": sectors.source,
+        "fit_split": FIT_SPLIT,
+        "fit_days": _days(dataset, FIT_SPLIT),
+        "fit_steps": int(np.unique(dataset.target_times(val_idx)).size),
+        "fit_nodes": int(val_idx.size),
+        "converged": bool(head.converged_),
+        "n_outer": int(head.n_outer_),
+        "n_inner": int(head.n_inner_),
+        "fit_seconds": float(head.fit_seconds_),
+        "predict_seconds": predict_seconds,
+        "n_uniform_cliques": int(head.n_uniform_cliques_),
+    }
+    saved = {**report, **_head_json(head, dataset, sectors, config.n_classes)}
+    write_json(out / "mrf_head.json", saved)
+    labels = [e["sectors"] for e in saved["envelopes"]]
+    save_envelopes(out / "envelope.png", head.envelopes_, labels, f"{config.model}: ψ(W), eq. 4.16")
+    echo(
+        f"stage 2: sector MRF ({len(head.sector_names_)} sectors, K = {config.mrf_lines}, "
+        f"C = {config.mrf_c:g}, {config.mrf_envelopes} envelope) fitted on the logits of "
+        f"{report['fit_steps']:,} validation steps in {head.fit_seconds_:.1f} s "
+        f"({'converged' if head.converged_ else 'not converged'}, {head.n_outer_} outer "
+        f"iterations); MAP over the test days in {predict_seconds:.2f} s"
+    )
+    return MRFStage(head, test_logits, pred_up, unary_diff, report)
+
+
+def _saved_head(run: Path) -> dict[str, Any]:
+    import json
+
+    path = run / "mrf_head.json"
+    if not path.is_file():
+        raise DataError(
+            f"{run} holds no mrf_head.json: its training stopped before stage 2; resume the "
+            "training to fit the MRF (stage 1 is not trained again)"
+        )
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{path} cannot be read as a fitted sector MRF ({exc!r})") from None
+    keys = ("unary_map", "envelopes", "assignment", "sector_names", "envelope_sharing")
+    missing = [k for k in keys if not isinstance(saved, dict) or k not in saved]
+    if missing:
+        raise DataError(f"{path} is not a fitted sector MRF: it lacks {', '.join(missing)}")
+    return saved
+
+
+def saved_stage(run: Path, model: nn.Module, dataset: MarketDataset, split: str) -> MRFStage:
+    """Stage 2 of a trained run on ``split`` of ``dataset``, from its ``mrf_head.json``.
+
+    The saved unary map and envelope(s) label the (step, sector) cliques by the closed-form
+    MAP, as :meth:`SectorMRFHead.predict` does; every symbol of ``dataset`` keeps the sector
+    and index weight it had in training.
+
+    Raises
+    ------
+    DataError
+        When the run has no fitted MRF, or ``dataset`` holds symbols it had no sector for.
+    """
+    from seqpgm.market.training import predict_logits
+
+    saved = _saved_head(run)
+    assignment = saved["assignment"]
+    unknown = [s for s in dataset.symbols if s not in assignment]
+    if unknown:
+        raise DataError(
+            f"the MRF of {run} has no sector for {len(unknown)} symbol(s) of the data (first: "
+            f"{', '.join(unknown[:5])}); it can only label the symbols it was fitted on"
+        )
+    samples = dataset.indices(split)
+    if samples.size == 0:
+        raise _empty_split(dataset, split)
+    logits = predict_logits(model, dataset, samples)
+    features, _, mask, position = panel_arrays(dataset, split, logits)
+    lookup = {name: code for code, name in enumerate(saved["sector_names"])}
+    codes = np.array([lookup[assignment[s][0]] for s in dataset.symbols], dtype=np.int64)
+    weights = np.array([assignment[s][1] for s in dataset.symbols], dtype=np.float64)
+    per_sector = saved["envelope_sharing"] == "per_sector"
+    cliques = sector_batch(mask, codes, weights, per_sector_envelopes=per_sector)
+    envelopes = [LowerLinearEnvelope(e["a"], e["b"]) for e in saved["envelopes"]]
+    unary = features[mask] @ np.asarray(saved["unary_map"]["weights"])
+    unary += saved["unary_map"]["intercept"]
+    chosen = envelopes[: int(codes.max()) + 1] if per_sector else envelopes[0]
+    labels = separable_map(unary, cliques.batch, chosen).labels
+    pred_up = np.empty(position.size, dtype=np.int8)
+    unary_diff = np.empty(position.size)
+    pred_up[position], unary_diff[position] = labels, unary
+    report = {k: saved[k] for k in _REPORT_KEYS if k in saved}
+    return MRFStage(None, logits, pred_up, unary_diff, report)

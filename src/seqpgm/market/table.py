@@ -1,0 +1,253 @@
+"""Table 5.2's layout from run directories: models × datasets, four metrics, best in bold.
+
+Every run is placed by what its own files say: the row by its ``config.json`` (feature set,
+model, and every other setting but the seed and the data), the column by the data source its
+``config.json`` records; never by the name of its directory. Runs that agree on both (seeds)
+are pooled: mean ± sample std (n). The majority-class baseline of each dataset (the training
+days' majority class predicted for every test sample, from ``metrics.json``) gets a row of
+its own. For each dataset and metric the best model row is in bold (ties all bold).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from seqpgm.errors import DataError, InputError
+
+__all__ = ["METRICS", "RunResult", "format_runs_table", "read_runs"]
+
+METRICS = ("accuracy", "precision", "recall", "f1")
+_METRIC_NAMES = {"accuracy": "Accuracy", "precision": "Precision", "recall": "Recall", "f1": "F1"}
+_MODEL_ORDER = (
+    "lstm", "alstm", "darnn", "trend+multi", "volat+multi", "mmpl", "mmpl-mrf", "darnn-mrf",
+)  # fmt: skip
+_MODEL_NAMES = {
+    "lstm": "LSTM",
+    "alstm": "LSTM Encoder_Decoder",
+    "darnn": "DARNN",
+    "trend+multi": "DARNN_trend + DARNN_multi",
+    "volat+multi": "DARNN_volat + DARNN_multi",
+    "mmpl": "MMPL",
+    "mmpl-mrf": "MMPL+MRFs",
+    "darnn-mrf": "DARNN+MRFs",
+}
+_FEATURE_NAMES = {"indicator": "Indicator", "market": "Market"}
+_IGNORED = ("seed", "data")
+MAJORITY = "majority class"
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What one run contributes: where it belongs and its test metrics (fractions)."""
+
+    path: Path
+    features: str
+    model: str
+    settings: tuple[tuple[str, str], ...]
+    dataset: str
+    metrics: dict[str, float]
+    majority: dict[str, float]
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise DataError(f"cannot read {path}: {exc.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path} is not valid JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise DataError(f"{path} does not hold a JSON object")
+    return value
+
+
+def _settings(config: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    """The config's settings that make a row, as sortable strings (sectors by file name)."""
+    out = []
+    for key, value in sorted(config.items()):
+        if key in (*_IGNORED, "model", "features"):
+            continue
+        if key == "sectors" and value not in (None, "auto"):
+            value = Path(str(value)).name
+        out.append((key, json.dumps(value, sort_keys=True)))
+    return tuple(out)
+
+
+def read_runs(runs: Sequence[str | os.PathLike[str]]) -> list[RunResult]:
+    """Read the config and test metrics of each run directory.
+
+    Raises
+    ------
+    InputError
+        For no run directories.
+    DataError
+        For a directory without a readable config.json or metrics.json, or metrics that lack
+        a value of table 5.2.
+    """
+    if not runs:
+        raise InputError("give at least one run directory")
+    out = []
+    for run in map(Path, runs):
+        for name in ("config.json", "metrics.json"):
+            if not (run / name).is_file():
+                raise DataError(f"{run} holds no {name}: it is not a finished seqpgm market run")
+        saved, metrics = _read(run / "config.json"), _read(run / "metrics.json")
+        try:
+            config = saved["config"]
+            values = {k: float(metrics[k]) for k in METRICS}
+            majority = {k: float(metrics["baselines"]["majority"][k]) for k in METRICS}
+            source = str(saved["data"]["source"])
+            features, model = str(config["features"]), str(config["model"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataError(
+                f"{run}: config.json or metrics.json lacks {exc} (written by an older seqpgm?)"
+            ) from None
+        if metrics.get("split", "test") != "test":
+            raise DataError(f"{run / 'metrics.json'} holds {metrics['split']!r} metrics, not test")
+        out.append(RunResult(run, features, model, _settings(config), source, values, majority))
+    return out
+
+
+def _dataset_labels(sources: Sequence[str]) -> dict[str, str]:
+    """The shortest trailing parts of the data paths that tell the datasets apart."""
+    parts = {s: Path(s).parts for s in sources}
+    depth = 1
+    while depth < max(len(p) for p in parts.values()):
+        labels = {s: "/".join(p[-depth:]) for s, p in parts.items()}
+        if len(set(labels.values())) == len(labels):
+            return labels
+        depth += 1
+    return {s: s for s in sources}
+
+
+@dataclass(frozen=True)
+class _Cell:
+    mean: float
+    std: float
+    n: int
+
+
+def _cell(values: list[float]) -> _Cell:
+    array = 100.0 * np.asarray(values)
+    std = float(array.std(ddof=1)) if array.size > 1 else 0.0
+    return _Cell(float(array.mean()), std, int(array.size))
+
+
+def _row_keys(results: list[RunResult]) -> list[tuple[str, str, tuple]]:
+    def order(key: tuple[str, str, tuple]) -> tuple:
+        features, model, settings = key
+        rank = _MODEL_ORDER.index(model) if model in _MODEL_ORDER else len(_MODEL_ORDER)
+        return (features != "indicator", features, rank, model, settings)
+
+    return sorted({(r.features, r.model, r.settings) for r in results}, key=order)
+
+
+def _row_label(key: tuple[str, str, tuple], keys: list[tuple[str, str, tuple]]) -> str:
+    """Model name, with the settings that tell it apart from rows of the same model."""
+    features, model, settings = key
+    label = _MODEL_NAMES.get(model, model)
+    others = [k[2] for k in keys if k[:2] == (features, model) and k != key]
+    if others:
+        differ = [
+            f"{name}={json.loads(value)}"
+            for name, value in settings
+            if any(dict(o).get(name) != value for o in others)
+        ]
+        label += f" ({', '.join(differ)})"
+    return label
+
+
+def _grid(results: list[RunResult]) -> tuple[list[str], list[tuple[str, str]], dict, dict]:
+    """Datasets, rows (data set, label), cells and the bold flags."""
+    datasets = sorted({r.dataset for r in results})
+    keys = _row_keys(results)
+    rows: list[tuple[str, str]] = [("", MAJORITY)]
+    rows += [(_FEATURE_NAMES.get(k[0], k[0]), _row_label(k, keys)) for k in keys]
+    cells: dict[tuple[int, str, str], _Cell] = {}
+    for d in datasets:
+        mine = [r for r in results if r.dataset == d]
+        for metric in METRICS:
+            # One test set, one baseline: runs differ in it only by their training split.
+            majority = sorted({r.majority[metric] for r in mine})
+            cells[0, d, metric] = _cell(majority)
+            for i, key in enumerate(keys, start=1):
+                chosen = [
+                    r.metrics[metric] for r in mine if (r.features, r.model, r.settings) == key
+                ]
+                if chosen:
+                    cells[i, d, metric] = _cell(chosen)
+    bold = {}
+    for d in datasets:
+        for metric in METRICS:
+            means = {i: c.mean for (i, dd, m), c in cells.items() if dd == d and m == metric and i}
+            best = max(means.values()) if means else None
+            for i, mean in means.items():
+                bold[i, d, metric] = np.isclose(mean, best, rtol=0, atol=1e-9)
+    return datasets, rows, cells, bold
+
+
+def _text(cell: _Cell) -> str:
+    return f"{cell.mean:.2f}" if cell.n == 1 else f"{cell.mean:.2f} ± {cell.std:.2f} ({cell.n})"
+
+
+def format_runs_table(results: list[RunResult], fmt: str = "markdown") -> str:
+    """Table 5.2's layout of ``results`` as Markdown, CSV (long form) or LaTeX.
+
+    Parameters
+    ----------
+    results : list of RunResult
+        From :func:`read_runs`.
+    fmt : {'markdown', 'csv', 'latex'}
+        CSV gives one line per (row, dataset, metric): mean, std, n and whether it is best.
+
+    Returns
+    -------
+    str
+        Percentages with two decimals; ``mean ± std (n)`` for a group of several runs.
+    """
+    if fmt not in ("markdown", "csv", "latex"):
+        raise InputError(f"format must be markdown, csv or latex, got {fmt!r}")
+    datasets, rows, cells, bold = _grid(results)
+    labels = _dataset_labels(datasets)
+    if fmt == "csv":
+        lines = ["data_set,model,dataset,metric,mean,std,n,best"]
+        for (i, d, metric), cell in cells.items():
+            group, name = rows[i]
+            best = bool(bold.get((i, d, metric), False))
+            lines.append(
+                f'{group},"{name}","{labels[d]}",{metric},{cell.mean:.4f},{cell.std:.4f},'
+                f"{cell.n},{str(best).lower()}"
+            )
+        return "\n".join(lines)
+    strong = "**{}**" if fmt == "markdown" else "\\textbf{{{}}}"
+    header = ["Data set", "Model"] + [
+        f"{labels[d]} {_METRIC_NAMES[m]}" for d in datasets for m in METRICS
+    ]
+    body = []
+    for i, (group, name) in enumerate(rows):
+        line = [group, name]
+        for d in datasets:
+            for metric in METRICS:
+                cell = cells.get((i, d, metric))
+                text = "" if cell is None else _text(cell)
+                line.append(strong.format(text) if bold.get((i, d, metric)) else text)
+        body.append(line)
+    if fmt == "markdown":
+        out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        return "\n".join(out + ["| " + " | ".join(line) + " |" for line in body])
+    escape = str.maketrans({"_": r"\_", "%": r"\%", "&": r"\&", "±": r"$\pm$"})
+    out = [
+        "\\begin{tabular}{ll" + "r" * (len(header) - 2) + "}",
+        "\\hline",
+        " & ".join(h.translate(escape) for h in header) + " \\\\",
+        "\\hline",
+    ]
+    out += [" & ".join(c.translate(escape) for c in line) + " \\\\" for line in body]
+    return "\n".join([*out, "\\hline", "\\end{tabular}"])

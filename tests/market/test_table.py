@@ -1,0 +1,88 @@
+"""seqpgm market table: table 5.2's layout from hand-made run directories."""
+
+import json
+
+import pytest
+
+from seqpgm.errors import DataError
+from seqpgm.market.table import format_runs_table, read_runs
+
+
+def _run(folder, model, data, seed, accuracy, f1=0.5, majority=0.48, features="market", **config):
+    """A run directory as `train` writes it, as far as the table reads it."""
+    folder.mkdir(parents=True)
+    settings = {"data": data, "model": model, "features": features, "seed": seed, "epochs": 5}
+    settings.update(config)
+    saved = {"config": settings, "data": {"source": data}}
+    (folder / "config.json").write_text(json.dumps(saved))
+    base = {"accuracy": majority, "precision": 0.0, "recall": 0.0, "f1": 0.0}
+    metrics = {
+        "split": "test",
+        "accuracy": accuracy,
+        "precision": 0.6,
+        "recall": 0.4,
+        "f1": f1,
+        "baselines": {"majority": {"predicts": "not up", **base}},
+    }
+    (folder / "metrics.json").write_text(json.dumps(metrics))
+    return folder
+
+
+@pytest.fixture
+def runs(tmp_path):
+    a, b = "/data/csi200/bars.parquet", "/data/csi300/bars.parquet"
+    # Directory names lie on purpose: the table must go by the files.
+    return [
+        _run(tmp_path / "mmpl-seed9", "darnn", a, 0, 0.60),
+        _run(tmp_path / "lstm", "darnn", a, 1, 0.62),
+        _run(tmp_path / "darnn", "mmpl", a, 0, 0.65, f1=0.70),
+        _run(tmp_path / "x", "darnn", b, 0, 0.70, f1=0.75, majority=0.51),
+        _run(tmp_path / "y", "darnn", b, 0, 0.55, f1=0.20, majority=0.51, epochs=1),
+    ]
+
+
+def _rows(text):
+    return [line.removesuffix(" |").split(" | ") for line in text.splitlines()[2:]]
+
+
+def test_runs_are_grouped_by_their_config_and_pooled_over_seeds(runs):
+    text = format_runs_table(read_runs(runs), "markdown")
+    header = text.splitlines()[0]
+    assert "csi200/bars.parquet Accuracy" in header and "csi300/bars.parquet F1" in header
+    rows = {row[1]: row for row in _rows(text)}
+    assert set(rows) == {"majority class", "DARNN (epochs=5)", "DARNN (epochs=1)", "MMPL"}
+    darnn = rows["DARNN (epochs=5)"]
+    assert darnn[2] == "61.00 ± 1.41 (2)"  # seeds 0 and 1 on csi200: 60 and 62
+    assert darnn[6] == "**70.00**"  # one run on csi300, the best there
+    assert rows["MMPL"][2] == "**65.00**" and rows["MMPL"][6] == ""
+    assert rows["DARNN (epochs=1)"][6] == "55.00"
+    assert rows["majority class"][2] == "48.00" and rows["majority class"][6] == "51.00"
+
+
+def test_best_is_bold_per_dataset_and_metric_ties_included(runs):
+    rows = {row[1]: row for row in _rows(format_runs_table(read_runs(runs), "markdown"))}
+    # precision 60 for every model run: all tie, all bold; the baseline never is
+    assert rows["DARNN (epochs=5)"][3] == "**60.00 ± 0.00 (2)**"  # csi200 precision
+    assert rows["MMPL"][3] == "**60.00**"
+    for name in ("DARNN (epochs=5)", "DARNN (epochs=1)"):
+        assert rows[name][7] == "**60.00**"  # csi300 precision
+    assert rows["DARNN (epochs=5)"][9] == "**75.00**" and rows["DARNN (epochs=1)"][9] == "20.00"
+    assert "**" not in " ".join(rows["majority class"])
+
+
+def test_csv_and_latex(runs):
+    lines = format_runs_table(read_runs(runs), "csv").splitlines()
+    assert lines[0] == "data_set,model,dataset,metric,mean,std,n,best"
+    assert (
+        'Market,"DARNN (epochs=5)","csi200/bars.parquet",accuracy,61.0000,1.4142,2,false' in lines
+    )
+    assert 'Market,"MMPL","csi200/bars.parquet",f1,70.0000,0.0000,1,true' in lines
+    latex = format_runs_table(read_runs(runs), "latex")
+    assert latex.startswith("\\begin{tabular}") and "\\textbf{65.00}" in latex
+    assert "61.00 $\\pm$ 1.41 (2)" in latex
+
+
+def test_a_directory_without_a_run_is_a_data_error(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match=r"holds no config\.json"):
+        read_runs([tmp_path / "empty"])
