@@ -34,6 +34,7 @@ COMMANDS = [
     ["market", "evaluate"],
     ["market", "table"],
     ["market", "consistency"],
+    ["market", "sweep"],
 ]
 
 
@@ -146,10 +147,12 @@ def test_unknown_option_value_is_a_usage_error(tmp_path):
 
 
 def test_demo_runs(tmp_path):
-    result = runner.invoke(app, ["demo", "--out", str(tmp_path)])
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--quick"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "mrf" / "inference.png").exists()
     assert (tmp_path / "mrf-learning" / "results.json").exists()
+    assert (tmp_path / "market" / "consistency.png").exists()
+    assert "| Market | DARNN+MRFs |" in result.output.replace("**", "")
 
 
 def test_atomic_outputs_get_the_usual_file_mode(tmp_path):

@@ -56,6 +56,9 @@ def _root(
 @app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="Directory for the demo's outputs.")] = Path("demo-out"),
+    quick: Annotated[
+        bool, typer.Option(help="A tiny market and one epoch for the market chain (for tests).")
+    ] = False,
 ) -> None:
     """Run the main jobs end to end on built-in data, each for a short while.
 
@@ -72,10 +75,13 @@ def demo(
     )
     typer.echo("== RL: a short Skill-Action run on InvertedPendulum-v5 (thesis Algorithm 1) ==")
     _rl_demo(out / "rl-sa")
-    typer.echo("== Market: a synthetic lead-lag market and a short baseline run (thesis §5.3) ==")
+    typer.echo(
+        "== Market: DARNN, MMPL and DARNN+MRFs on a synthetic lead-lag market, table 5.2's "
+        "layout and fig. 5.3 (thesis §5.2-5.4) =="
+    )
     from seqpgm.market._cli import run_market_demo
 
-    run_market_demo(out / "market")
+    run_market_demo(out / "market", epochs=1 if quick else 2, quick=quick)
     typer.echo(f"demo outputs are in {out}")
 
 

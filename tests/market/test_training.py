@@ -204,10 +204,22 @@ def test_missing_data_is_a_data_error(tmp_path):
 
 
 def test_demo_runs(tmp_path, capsys):
-    run_market_demo(tmp_path, epochs=1)
-    run_market_demo(tmp_path, epochs=1)  # replaces its own outputs
-    assert "test: accuracy" in capsys.readouterr().out
-    assert (tmp_path / "run" / "metrics.json").is_file()
+    run_market_demo(tmp_path, epochs=1, quick=True)
+    table = run_market_demo(tmp_path, epochs=1, quick=True)  # replaces its own outputs
+    printed = capsys.readouterr().out
+    assert "test: accuracy" in printed and table in printed
+    rows = [
+        [cell.strip() for cell in line.strip("|").split("|")[:2]] for line in table.splitlines()[2:]
+    ]
+    assert rows == [
+        ["", "majority class"],
+        ["Market", "DARNN"],
+        ["Market", "MMPL"],
+        ["Market", "DARNN+MRFs"],
+    ]
+    for model in ("darnn", "mmpl", "darnn-mrf"):
+        assert (tmp_path / model / "metrics.json").is_file()
+    assert (tmp_path / "consistency.png").is_file()
 
 
 def test_checkpoint_of_another_model_or_fewer_epochs(market, tmp_path):

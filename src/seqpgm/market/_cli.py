@@ -1,4 +1,4 @@
-"""``seqpgm market …`` commands: validate, synth, train, evaluate, table, consistency."""
+"""``seqpgm market …`` commands: validate, synth, train, evaluate, table, consistency, sweep."""
 
 from __future__ import annotations
 
@@ -289,7 +289,12 @@ def evaluate(
 
 @app.command("table")
 def table(
-    runs: Annotated[list[Path], typer.Argument(help="Run directories written by `train`.")],
+    runs: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Run directories written by `train`, or the --out of a `market sweep` (its runs)."
+        ),
+    ],
     format: Annotated[TableFormat, typer.Option(help="Output format.")] = TableFormat.markdown,
 ) -> None:
     """Table 5.2's layout: models × datasets, accuracy / precision / recall / F1 (%).
@@ -300,8 +305,9 @@ def table(
     column is in bold.
     """
     from seqpgm.market.table import format_runs_table, read_runs
+    from seqpgm.sweep.market import sweep_run_dirs
 
-    typer.echo(format_runs_table(read_runs(runs), format.value))
+    typer.echo(format_runs_table(read_runs(sweep_run_dirs(runs)), format.value))
 
 
 @app.command("consistency")
@@ -327,27 +333,138 @@ def consistency(
     typer.echo(consistency_figure(run, sector, out, interval, scale.value))
 
 
-def run_market_demo(out: Path, epochs: int = 2) -> dict:
-    """Synthesise a small lead-lag market, train an LSTM briefly, print a summary.
+class SweepBackend(StrEnum):
+    """Where ``market sweep`` trains its runs."""
 
-    Writes ``out/data`` (the market) and ``out/run`` (the run directory), replacing earlier
-    demo outputs; takes a few seconds.
+    local = "local"
+    ray = "ray"
+
+
+@app.command("sweep")
+def sweep_command(
+    config: Annotated[
+        Path,
+        typer.Argument(
+            help="The sweep's TOML config: [grid] models, features, seeds, epochs; "
+            "[datasets.NAME] bars (and sectors) or synthetic; optional [train] settings "
+            "(e.g. experiments/market_table52.toml).",
+            metavar="CONFIG",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option(
+            help="The sweep directory: one run directory per (dataset, model, features, seed), "
+            "named DATASET_MODEL_FEATURES_sSEED, and .sweep/ (summary.json, logs/, the "
+            "synthetic markets)."
+        ),
+    ],
+    backend: Annotated[
+        SweepBackend,
+        typer.Option(help="local: a process per run on this machine; ray: a Ray task per run."),
+    ] = SweepBackend.local,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            help="Runs at once (default: local, one per core; ray, as many as the cluster's "
+            "CPUs take)."
+        ),
+    ] = None,
+    address: Annotated[
+        str | None,
+        typer.Option(
+            help="--backend ray: the cluster, ray://HEAD:10001 (Ray Client), or HEAD:6379 or "
+            "auto from one of its nodes (default: a Ray instance on this machine)."
+        ),
+    ] = None,
+) -> None:
+    """Train every run of a grid to its end, each a `market train` run directory under --out.
+
+    Finished runs are skipped and unfinished ones resume from their checkpoints, so the same
+    command continues a stopped sweep; a run whose worker dies is retried once. Ctrl-C or
+    SIGTERM makes every running run save a checkpoint and stop. Prints a table of the runs at
+    the end; `seqpgm market table OUT/*` gives table 5.2.
     """
+    from seqpgm.sweep import run_sweep
+    from seqpgm.sweep.market import plan_market_sweep
+
+    run_sweep(config, out, plan_market_sweep, backend.value, workers, address, echo=typer.echo)
+
+
+DEMO_MODELS = ("darnn", "mmpl", "darnn-mrf")
+"""The demo's runs: the baseline, the multi-task MMPL, and the baseline with the sector MRF."""
+
+
+def run_market_demo(out: Path, epochs: int = 2, quick: bool = False) -> str:
+    """Table 5.2's chain on a small synthetic lead-lag market, printed as the table.
+
+    Synthesises the market, trains DARNN, MMPL and DARNN+MRFs on it, prints ``seqpgm market
+    table`` of the three runs and draws fig. 5.3 (``market consistency``) for one sector.
+    Writes ``out/data`` (the market), ``out/MODEL`` (one run directory each) and
+    ``out/consistency.png``, replacing earlier demo outputs; about a minute and a half on two
+    cores, a few seconds with ``quick``.
+
+    Parameters
+    ----------
+    out : Path
+        The demo's directory.
+    epochs : int
+        Training epochs of each run.
+    quick : bool
+        A market of 3 days of 3 stocks in one sector (for tests) instead of 8 days of 2 sectors
+        × 4 stocks.
+
+    Returns
+    -------
+    str
+        The table, as printed.
+    """
+    import shutil
+
+    import torch
+
+    from seqpgm.market.consistency import consistency_figure
     from seqpgm.market.synthetic import write_synthetic
+    from seqpgm.market.table import format_runs_table, read_runs
     from seqpgm.market.training import RUN_FILES, TrainConfig
     from seqpgm.market.training import train as run_training
 
+    size = {"n_sectors": 1, "stocks_per_sector": 3, "days": 3}
+    if not quick:
+        size = {"n_sectors": 2, "stocks_per_sector": 4, "days": 8}
     data = out / "data"
-    write_synthetic(data, overwrite=True, n_sectors=2, stocks_per_sector=4, days=5, seed=0)
-    typer.echo(f"synthetic market: 2 sectors × 4 stocks × 5 days of minute bars in {data}")
-    run = out / "run"
-    for name in RUN_FILES:  # the demo's own outputs are replaced on every demo, nothing else
-        (run / name).unlink(missing_ok=True)
-    config = TrainConfig(
-        data=str(data / "bars.parquet"),
-        sectors=str(data / "sectors.csv"),
-        model="lstm",
-        features="market",
-        epochs=epochs,
+    write_synthetic(data, overwrite=True, seed=0, **size)
+    typer.echo(
+        f"synthetic market: {size['n_sectors']} sector(s) × {size['stocks_per_sector']} stocks × "
+        f"{size['days']} days of minute bars in {data}"
     )
-    return run_training(config, run, echo=typer.echo, progress=False)
+    shutil.rmtree(out / "run", ignore_errors=True)  # the single run of earlier demos
+    runs = []
+    threads = torch.get_num_threads()
+    # batches of 256 small sequences: a second thread adds nothing and, on a busy machine,
+    # makes each step wait for a core (measured 8x slower with 2 threads beside 2 busy cores)
+    torch.set_num_threads(1)
+    try:
+        for model in DEMO_MODELS:
+            run = out / model
+            for name in RUN_FILES:  # the demo's own outputs are replaced, nothing else
+                (run / name).unlink(missing_ok=True)
+            typer.echo(f"-- {model} --")
+            config = TrainConfig(
+                data=str(data / "bars.parquet"),
+                sectors=str(data / "sectors.csv"),
+                model=model,
+                features="market",
+                epochs=epochs,
+            )
+            run_training(config, run, echo=typer.echo, progress=False)
+            runs.append(run)
+    finally:
+        torch.set_num_threads(threads)
+    table = format_runs_table(read_runs(runs))
+    typer.echo(f"-- table 5.2's layout (seqpgm market table {' '.join(map(str, runs))}) --")
+    typer.echo(table)
+    typer.echo("-- fig. 5.3 for sector S0 (seqpgm market consistency) --")
+    typer.echo(consistency_figure(out / "darnn-mrf", "S0", out / "consistency.png"))
+    return table

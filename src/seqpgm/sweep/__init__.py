@@ -7,6 +7,9 @@ stops cleanly on SIGINT / SIGTERM and writes ``--out/.sweep/summary.json``.
 
 * :func:`seqpgm.sweep.rl.plan_rl_sweep` — env × algo × seed grids of ``seqpgm rl train``
   (``seqpgm rl sweep``; the config format is in :mod:`seqpgm.sweep.rl`).
+* :func:`seqpgm.sweep.market.plan_market_sweep` — dataset × model × feature set × seed grids
+  of ``seqpgm market train`` (``seqpgm market sweep``; the config format is in
+  :mod:`seqpgm.sweep.market`).
 * Backends: ``local`` (a process per run on this machine, for one machine and CI) and ``ray``
   (a Ray task per run with its CPU request; ``pip install "seqpgm[ray]"``).
 
