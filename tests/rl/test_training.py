@@ -75,7 +75,7 @@ def test_short_run_writes_every_file(tmp_path, algo, small_config):
     assert sum(r["kind"] == "update" for r in rows) == 8
     skills = (out / "skills.csv").read_text().splitlines()
     hierarchical = algo != "ppo"
-    terminations = algo not in ("ppo", "sa")
+    terminations = algo not in ("ppo", "sa", "wsa")
     assert skills[0] == "env,episode,t,skill" + (",termination" if terminations else "")
     assert len(skills) == (2049 if hierarchical else 1)
     if hierarchical:  # each episode's rows count t = 0, 1, … over its whole length

@@ -8,6 +8,8 @@ from typing import Annotated
 
 import typer
 
+from seqpgm._util.sweep_options import Address, Backend, SweepBackend, Workers
+
 app = typer.Typer(
     rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
     help="Stock movement prediction (thesis ch. 5): bar data, indicators, baselines.",
@@ -333,13 +335,6 @@ def consistency(
     typer.echo(consistency_figure(run, sector, out, interval, scale.value))
 
 
-class SweepBackend(StrEnum):
-    """Where ``market sweep`` trains its runs."""
-
-    local = "local"
-    ray = "ray"
-
-
 @app.command("sweep")
 def sweep_command(
     config: Annotated[
@@ -360,24 +355,9 @@ def sweep_command(
             "synthetic markets)."
         ),
     ],
-    backend: Annotated[
-        SweepBackend,
-        typer.Option(help="local: a process per run on this machine; ray: a Ray task per run."),
-    ] = SweepBackend.local,
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            help="Runs at once (default: local, one per core; ray, as many as the cluster's "
-            "CPUs take)."
-        ),
-    ] = None,
-    address: Annotated[
-        str | None,
-        typer.Option(
-            help="--backend ray: the cluster, ray://HEAD:10001 (Ray Client), or HEAD:6379 or "
-            "auto from one of its nodes (default: a Ray instance on this machine)."
-        ),
-    ] = None,
+    backend: Backend = SweepBackend.local,
+    workers: Workers = None,
+    address: Address = None,
 ) -> None:
     """Train every run of a grid to its end, each a `market train` run directory under --out.
 

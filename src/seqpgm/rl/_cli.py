@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
+from seqpgm._util.sweep_options import Address, Backend, SweepBackend, Workers
 from seqpgm.rl._registry import ALGORITHM_PATHS
 
 app = typer.Typer(
@@ -568,13 +569,6 @@ def render_command(
 # -- seqpgm rl sweep: env × algo × seed grids on this machine or a Ray cluster ---------------------
 
 
-class SweepBackend(StrEnum):
-    """Where ``rl sweep`` trains its runs."""
-
-    local = "local"
-    ray = "ray"
-
-
 @app.command("sweep")
 def sweep_command(
     config: Annotated[
@@ -593,24 +587,9 @@ def sweep_command(
             "ENV_ALGO_sSEED, and .sweep/ (summary.json, logs/)."
         ),
     ],
-    backend: Annotated[
-        SweepBackend,
-        typer.Option(help="local: a process per run on this machine; ray: a Ray task per run."),
-    ] = SweepBackend.local,
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            help="Runs at once (default: local, one per core; ray, as many as the cluster's "
-            "CPUs take)."
-        ),
-    ] = None,
-    address: Annotated[
-        str | None,
-        typer.Option(
-            help="--backend ray: the cluster, ray://HEAD:10001 (Ray Client), or HEAD:6379 or "
-            "auto from one of its nodes (default: a Ray instance on this machine)."
-        ),
-    ] = None,
+    backend: Backend = SweepBackend.local,
+    workers: Workers = None,
+    address: Address = None,
 ) -> None:
     """Train every run of a grid to its end, each an `rl train` run directory under --out.
 

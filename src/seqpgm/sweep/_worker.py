@@ -3,8 +3,6 @@ target, and report how it ended as a small dict (never an exception)."""
 
 from __future__ import annotations
 
-import errno
-import fcntl
 import importlib
 import os
 import time
@@ -16,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from seqpgm.errors import InterruptedRunError, SeqpgmError
+from seqpgm.sweep._locks import wait_for_lock
 from seqpgm.sweep.plan import SweepRun
 
 __all__ = ["LOCK_WAIT_S", "execute"]
@@ -101,20 +100,12 @@ def _run_directory_lock(run_dir: Path) -> Iterator[None]:
     run_dir.mkdir(parents=True, exist_ok=True)  # an empty directory is a new run's to fill
     descriptor = os.open(run_dir, os.O_RDONLY)
     try:
-        deadline = time.monotonic() + LOCK_WAIT_S
-        while True:
-            try:
-                fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except OSError as exc:
-                if exc.errno not in (errno.EAGAIN, errno.EACCES):
-                    raise
-                if time.monotonic() > deadline:
-                    raise SeqpgmError(
-                        f"{run_dir} is held by another process (a run of another sweep, or of a "
-                        f"killed one that did not stop) for over {LOCK_WAIT_S:.0f} s"
-                    ) from None
-                time.sleep(0.5)
+        wait_for_lock(
+            descriptor,
+            LOCK_WAIT_S,
+            f"{run_dir} is held by another process (a run of another sweep, or of a killed one "
+            "that did not stop)",
+        )
         yield
     finally:
         os.close(descriptor)

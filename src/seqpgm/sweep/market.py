@@ -33,19 +33,24 @@ seed by seed, so that a grid stopped early has every (dataset, features, model) 
 
 from __future__ import annotations
 
-import errno
-import fcntl
 import json
 import math
 import os
-import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, SeqpgmError
-from seqpgm.sweep.plan import SWEEP_DIR, SweepPlan, SweepRun, read_sweep_config, run_name
+from seqpgm.sweep._locks import wait_for_lock
+from seqpgm.sweep.plan import (
+    SWEEP_DIR,
+    SweepPlan,
+    SweepRun,
+    check_run_fits,
+    read_sweep_config,
+    run_name,
+)
 
 __all__ = [
     "MARKETS_DIR",
@@ -445,19 +450,13 @@ def _existing_run(run_dir: Path, config: dict[str, Any]) -> bool:
         saved_epochs = int(saved["epochs"])
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ConfigError(f"{config_path} cannot be read as a run's config: {exc!r}") from None
-    if differ:
-        shown = ", ".join(
-            f"{key} = {saved.get(key)!r} (the config: {config.get(key)!r})" for key in differ
-        )
-        raise ConfigError(
-            f"{run_dir} is a run of other settings: {shown}; use another --out, or move the "
-            "run away"
-        )
-    if saved_epochs > config["epochs"]:
-        raise ConfigError(
-            f"{run_dir} was trained for {saved_epochs} epochs, the config gives "
-            f"{config['epochs']}; epochs may only grow"
-        )
+    check_run_fits(
+        run_dir,
+        {key: (saved.get(key), config.get(key)) for key in differ},
+        "epochs",
+        saved_epochs,
+        config["epochs"],
+    )
     return _finished(run_dir, config["epochs"])
 
 
@@ -491,20 +490,12 @@ def _ensure_synthetic(
 
     directory.parent.mkdir(parents=True, exist_ok=True)
     with open(directory.parent / f"{directory.name}.lock", "a", encoding="utf-8") as handle:
-        deadline = time.monotonic() + _LOCK_WAIT_S
-        while True:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
-            except OSError as exc:
-                if exc.errno not in (errno.EAGAIN, errno.EACCES):
-                    raise
-                if time.monotonic() > deadline:
-                    raise SeqpgmError(
-                        f"the synthetic market in {directory} was held by another process for "
-                        f"over {_LOCK_WAIT_S:.0f} s"
-                    ) from None
-                time.sleep(0.2)
+        wait_for_lock(
+            handle,
+            _LOCK_WAIT_S,
+            f"the synthetic market in {directory} was held by another process",
+            poll_s=0.2,
+        )
         spec = directory / _SPEC_FILE
         if spec.is_file() and json.loads(spec.read_text(encoding="utf-8")) == options:
             return

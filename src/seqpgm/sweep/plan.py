@@ -109,3 +109,27 @@ def read_sweep_config(path: str | Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source} is not valid TOML: {exc}") from None
+
+
+def check_run_fits(
+    run_dir: Path,
+    differ: Mapping[str, tuple[Any, Any]],
+    length: str,
+    saved_length: int,
+    length_now: int,
+) -> None:
+    """Refuse a run directory that holds another run: settings ``differ`` (name → (the run's
+    value, the config's)), or a longer one (``length``, e.g. "steps", may only grow)."""
+    if differ:
+        shown = ", ".join(
+            f"{key} = {saved!r} (the config: {given!r})" for key, (saved, given) in differ.items()
+        )
+        raise ConfigError(
+            f"{run_dir} is a run of other settings: {shown}; use another --out, or move the "
+            "run away"
+        )
+    if saved_length > length_now:
+        raise ConfigError(
+            f"{run_dir} was planned for {saved_length} {length}, the config gives "
+            f"{length_now}; {length} may only grow"
+        )

@@ -37,7 +37,7 @@ from typing import Any
 
 from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, SeqpgmError
-from seqpgm.sweep.plan import SweepPlan, SweepRun, read_sweep_config, run_name
+from seqpgm.sweep.plan import SweepPlan, SweepRun, check_run_fits, read_sweep_config, run_name
 
 __all__ = ["plan_rl_sweep", "read_rl_results", "train_run"]
 
@@ -302,19 +302,13 @@ def _existing_run(run_dir: Path, arguments: dict[str, Any]) -> bool:
         saved_steps = saved["steps"]
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ConfigError(f"{config_path} cannot be read as a run's config: {exc!r}") from None
-    if differ:
-        shown = ", ".join(
-            f"{key} = {saved.get(key)!r} (the config: {arguments[key]!r})" for key in differ
-        )
-        raise ConfigError(
-            f"{run_dir} is a run of other settings: {shown}; use another --out, or move the "
-            "run away"
-        )
-    if saved_steps > arguments["steps"]:
-        raise ConfigError(
-            f"{run_dir} was planned for {saved_steps} steps, the config gives "
-            f"{arguments['steps']}; steps may only grow"
-        )
+    check_run_fits(
+        run_dir,
+        {key: (saved.get(key), arguments[key]) for key in differ},
+        "steps",
+        saved_steps,
+        arguments["steps"],
+    )
     return _finished(run_dir, arguments["steps"])
 
 
