@@ -49,6 +49,7 @@ from seqpgm.sweep.plan import (
     SweepRun,
     check_run_fits,
     read_sweep_config,
+    run_config,
     run_name,
 )
 
@@ -431,17 +432,9 @@ def _train_config(values: dict[str, Any], where: str) -> dict[str, Any]:
 def _existing_run(run_dir: Path, config: dict[str, Any]) -> bool:
     """Whether the run is finished already; a directory that holds another run (different
     settings), or files that are not a run, is refused."""
-    if not run_dir.exists():
+    config_path = run_config(run_dir)
+    if config_path is None:
         return False
-    if not run_dir.is_dir():
-        raise ConfigError(f"{run_dir} is in the way of a run of the sweep and not a directory")
-    config_path = run_dir / "config.json"
-    if not config_path.is_file():
-        if any(run_dir.iterdir()):
-            raise ConfigError(
-                f"{run_dir} holds files but no config.json: it is not a run; move it away"
-            )
-        return False  # created by a worker that stopped before the run began
     try:
         saved = json.loads(config_path.read_text(encoding="utf-8"))["config"]
         differ = sorted(

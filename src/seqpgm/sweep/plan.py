@@ -133,3 +133,21 @@ def check_run_fits(
             f"{run_dir} was planned for {saved_length} {length}, the config gives "
             f"{length_now}; {length} may only grow"
         )
+
+
+def run_config(run_dir: Path) -> Path | None:
+    """The ``config.json`` of the run in ``run_dir``; None where no run began there (no
+    directory, or an empty one a worker made before it stopped). Anything else in the way —
+    a file, or files without a config.json — is refused."""
+    if not run_dir.exists():
+        return None
+    if not run_dir.is_dir():
+        raise ConfigError(f"{run_dir} is in the way of a run of the sweep and not a directory")
+    config_path = run_dir / "config.json"
+    if not config_path.is_file():
+        if any(run_dir.iterdir()):
+            raise ConfigError(
+                f"{run_dir} holds files but no config.json: it is not a run; move it away"
+            )
+        return None
+    return config_path

@@ -37,7 +37,14 @@ from typing import Any
 
 from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, SeqpgmError
-from seqpgm.sweep.plan import SweepPlan, SweepRun, check_run_fits, read_sweep_config, run_name
+from seqpgm.sweep.plan import (
+    SweepPlan,
+    SweepRun,
+    check_run_fits,
+    read_sweep_config,
+    run_config,
+    run_name,
+)
 
 __all__ = ["plan_rl_sweep", "read_rl_results", "train_run"]
 
@@ -280,17 +287,9 @@ def _existing_run(run_dir: Path, arguments: dict[str, Any]) -> bool:
     settings), or files that are not a run, is refused."""
     from seqpgm.rl.algos import ALGORITHMS
 
-    if not run_dir.exists():
+    config_path = run_config(run_dir)
+    if config_path is None:
         return False
-    if not run_dir.is_dir():
-        raise ConfigError(f"{run_dir} is in the way of a run of the sweep and not a directory")
-    config_path = run_dir / "config.json"
-    if not config_path.is_file():
-        if any(run_dir.iterdir()):
-            raise ConfigError(
-                f"{run_dir} holds files but no config.json: it is not a run; move it away"
-            )
-        return False  # created by a worker that stopped before the run began
     try:
         saved = json.loads(config_path.read_text(encoding="utf-8"))
         differ = [key for key in _COMPARED if saved[key] != arguments[key]]
