@@ -15,8 +15,12 @@ from seqpgm.market.mrf_head import SectorMRFHead, sector_assignment
 from seqpgm.market.training import TrainConfig, evaluate, load_run, predict_logits, train
 from tests.market import QUIET, write_bars
 
-# Stage 1 tiny and short: the tests are about what each stage sees, not about accuracy.
-SMALL = {"epochs": 1, "lag": 10, "hidden": 4, "batch_size": 1024, "mrf_lines": 4, "mrf_c": 10.0}
+# Stage 1 tiny and short: the tests are about what each stage sees, not about accuracy. The
+# end-to-end stage is off here (its own tests are in test_end_to_end.py).
+SMALL = {
+    "epochs": 1, "lag": 10, "hidden": 4, "batch_size": 1024, "mrf_lines": 4, "mrf_c": 10.0,
+    "e2e_epochs": 0,
+}  # fmt: skip
 
 
 def _config(market, **overrides):

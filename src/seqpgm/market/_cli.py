@@ -207,6 +207,17 @@ def train(
         EnvelopeSharing | None,
         typer.Option(help="MRF models: one envelope for all sectors (shared) or per sector."),
     ] = None,
+    e2e_epochs: Annotated[
+        int | None,
+        typer.Option(
+            min=0,
+            help="MRF models: epochs of the end-to-end stage (eq. 5.1's sub-gradient into the "
+            "network, on the training days) after stage 2 (1; 0 skips it).",
+        ),
+    ] = None,
+    e2e_lr: Annotated[
+        float | None, typer.Option(help="MRF models: the end-to-end stage's Adam step (3e-4).")
+    ] = None,
     test_fraction: Annotated[float, typer.Option(help="Share of days for testing.")] = 0.2,
     seed: Annotated[int, typer.Option(min=0, help="Seed.")] = 0,
     policy: Annotated[
@@ -257,6 +268,8 @@ def train(
         mrf_lines=mrf_lines,
         mrf_c=mrf_c,
         mrf_envelopes=None if mrf_envelopes is None else mrf_envelopes.value,
+        e2e_epochs=e2e_epochs,
+        e2e_lr=e2e_lr,
         seed=seed,
         policy=LoadPolicy.parse(policy).to_dict(),
         tz=tz,

@@ -5,7 +5,9 @@ Stage 1 trains the network (DARNN, or MMPL of §5.2.1) on the training days only
 unary features of :class:`~seqpgm.market.mrf_head.SectorMRFHead`: the latent structural SVM
 of §4.3 learns the envelope(s) and the linear map from the logits to the unary costs there,
 because on the training days the logits are over-confident. The test days are then labelled
-by MAP, all steps at once. The end-to-end sub-gradient of eq. 5.1 is not run here.
+by MAP, all steps at once. The end-to-end stage that follows (eq. 5.1,
+:mod:`seqpgm.market.end_to_end`) is run by :func:`run_end_to_end`; it writes ``e2e.pt`` (the
+network after it) and the tuned unary map into ``mrf_head.json``.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from numpy.typing import NDArray
 from seqpgm._util.io import write_json
 from seqpgm.errors import DataError
 from seqpgm.market.data import SPLITS, MarketDataset, Sectors, make_panel
+from seqpgm.market.end_to_end import E2E_FILE, UnaryMap
 from seqpgm.market.mrf_head import SectorMRFHead, sector_assignment, sector_batch
 from seqpgm.mrf.envelope import LowerLinearEnvelope
 from seqpgm.mrf.learning import ConvergenceWarning
@@ -33,10 +36,12 @@ if TYPE_CHECKING:
     from seqpgm.market.training import TrainConfig
 
 __all__ = [
+    "E2E_FILE",
     "MRFStage",
     "fit_sector_mrf",
     "panel_arrays",
     "predict_sector_mrf",
+    "run_end_to_end",
     "run_stage2",
     "saved_stage",
 ]
@@ -318,12 +323,15 @@ def _saved_head(run: Path) -> dict[str, Any]:
     return saved
 
 
-def saved_stage(run: Path, model: nn.Module, dataset: MarketDataset, split: str) -> MRFStage:
+def saved_stage(
+    run: Path, model: nn.Module, dataset: MarketDataset, split: str, end_to_end: bool = False
+) -> MRFStage:
     """Stage 2 of a trained run on ``split`` of ``dataset``, from its ``mrf_head.json``.
 
     The saved unary map and envelope(s) label the (step, sector) cliques by the closed-form
     MAP, as :meth:`SectorMRFHead.predict` does; every symbol of ``dataset`` keeps the sector
-    and index weight it had in training.
+    and index weight it had in training. With ``end_to_end`` (``model`` holds the weights of
+    ``e2e.pt``) the unary map is the one the end-to-end stage tuned.
 
     Raises
     ------
@@ -344,19 +352,137 @@ def saved_stage(run: Path, model: nn.Module, dataset: MarketDataset, split: str)
     if samples.size == 0:
         raise _empty_split(dataset, split)
     logits = predict_logits(model, dataset, samples)
-    features, _, mask, position = panel_arrays(dataset, split, logits)
     lookup = {name: code for code, name in enumerate(saved["sector_names"])}
     codes = np.array([lookup[assignment[s][0]] for s in dataset.symbols], dtype=np.int64)
     weights = np.array([assignment[s][1] for s in dataset.symbols], dtype=np.float64)
     per_sector = saved["envelope_sharing"] == "per_sector"
-    cliques = sector_batch(mask, codes, weights, per_sector_envelopes=per_sector)
     envelopes = [LowerLinearEnvelope(e["a"], e["b"]) for e in saved["envelopes"]]
-    unary = features[mask] @ np.asarray(saved["unary_map"]["weights"])
-    unary += saved["unary_map"]["intercept"]
-    chosen = envelopes[: int(codes.max()) + 1] if per_sector else envelopes[0]
-    labels = separable_map(unary, cliques.batch, chosen).labels
+    saved_map = saved["unary_map"]
+    if end_to_end:
+        if "end_to_end" not in saved:
+            raise DataError(
+                f"{run} was trained with an end-to-end stage but its mrf_head.json holds no "
+                "end_to_end map: resume the training to run that stage"
+            )
+        saved_map = saved["end_to_end"]["unary_map"]
+    unary_map = UnaryMap(np.asarray(saved_map["weights"], dtype=np.float64), saved_map["intercept"])
+    chosen = envelopes[: int(codes.max()) + 1] if per_sector else envelopes[:1]
+    pred_up, unary_diff = _label_split(
+        dataset, split, logits, codes, weights, per_sector, chosen, unary_map
+    )
+    report = {k: saved[k] for k in _REPORT_KEYS if k in saved}
+    if end_to_end:
+        report["end_to_end"] = _e2e_report(saved["end_to_end"])
+    return MRFStage(None, logits, pred_up, unary_diff, report)
+
+
+def _label_split(
+    dataset: MarketDataset,
+    split: str,
+    logits: NDArray[np.floating],
+    codes: NDArray[np.int64],
+    weights: NDArray[np.float64],
+    per_sector: bool,
+    envelopes: list[LowerLinearEnvelope],
+    unary_map: UnaryMap,
+) -> tuple[NDArray[np.int8], NDArray[np.float64]]:
+    """MAP labels and unary cost differences of the samples of ``split``, in their order."""
+    features, _, mask, position = panel_arrays(dataset, split, logits)
+    cliques = sector_batch(mask, codes, weights, per_sector_envelopes=per_sector)
+    unary = unary_map(features[mask])
+    labels = separable_map(unary, cliques.batch, envelopes).labels
     pred_up = np.empty(position.size, dtype=np.int8)
     unary_diff = np.empty(position.size)
     pred_up[position], unary_diff[position] = labels, unary
-    report = {k: saved[k] for k in _REPORT_KEYS if k in saved}
-    return MRFStage(None, logits, pred_up, unary_diff, report)
+    return pred_up, unary_diff
+
+
+_E2E_REPORT_KEYS = ("epochs", "lr", "fit_split", "fit_steps", "seconds")
+
+
+def _e2e_report(saved: dict[str, Any]) -> dict[str, Any]:
+    return {k: saved[k] for k in _E2E_REPORT_KEYS if k in saved}
+
+
+def run_end_to_end(
+    model: nn.Module,
+    stage: MRFStage,
+    dataset: MarketDataset,
+    config: TrainConfig,
+    out: Path,
+    echo: Any,
+) -> MRFStage:
+    """The end-to-end stage (eq. 5.1) after stage 2; the test days labelled again.
+
+    ``model`` is trained in place, from stage 1's weights and stage 2's unary map, with
+    stage 2's envelope(s) held (:func:`seqpgm.market.end_to_end.end_to_end`). Writes
+    ``e2e.pt`` (the network's weights after it) and adds ``end_to_end`` (the tuned map, the
+    settings and the epochs' hinge) to ``mrf_head.json``.
+
+    Returns
+    -------
+    MRFStage
+        The test logits of the tuned network and its MAP labels; ``report['end_to_end']``
+        holds the stage's settings and time.
+    """
+    import json
+
+    import torch
+
+    from seqpgm._util.io import atomic_write
+    from seqpgm.market.end_to_end import FIT_SPLIT as E2E_SPLIT
+    from seqpgm.market.end_to_end import end_to_end
+    from seqpgm.market.training import predict_logits
+
+    head = stage.head
+    if head is None:
+        raise DataError("the end-to-end stage needs the fitted stage-2 head, not a saved one")
+    per_sector = head.envelopes == "per_sector"
+    result = end_to_end(
+        model,
+        UnaryMap(head.unary_weights_.astype(np.float64), head.intercept_),
+        head.envelopes_,
+        dataset,
+        head.sector_codes_,
+        head.index_weights_,
+        epochs=config.e2e_epochs,
+        lr=config.e2e_lr,
+        C=config.mrf_c,
+        grad_clip=config.grad_clip,
+        batch_size=config.batch_size,
+        seed=config.seed,
+        per_sector_envelopes=per_sector,
+        echo=echo,
+    )
+    state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    atomic_write(out / E2E_FILE, lambda tmp: torch.save({"model": state}, tmp))
+    saved = json.loads((out / "mrf_head.json").read_text(encoding="utf-8"))
+    tuned = result.unary_map
+    saved["end_to_end"] = {
+        "epochs": config.e2e_epochs,
+        "lr": config.e2e_lr,
+        "fit_split": E2E_SPLIT,
+        "fit_steps": int(result.history[0]["steps"]) if result.history else 0,
+        "seconds": result.seconds,
+        "unary_map": {
+            **saved["unary_map"],
+            "weights": tuned.weights.tolist(),
+            "intercept": tuned.intercept,
+        },
+        "history": result.history,
+    }
+    write_json(out / "mrf_head.json", saved)
+    test_logits = predict_logits(model, dataset, dataset.indices("test"))
+    envelopes = head.envelopes_ if per_sector else head.envelopes_[:1]
+    pred_up, unary_diff = _label_split(
+        dataset, "test", test_logits, head.sector_codes_, head.index_weights_, per_sector,
+        envelopes, tuned,
+    )  # fmt: skip
+    report = {**stage.report, "end_to_end": _e2e_report(saved["end_to_end"])}
+    echo(
+        f"end-to-end stage: {config.e2e_epochs} epoch(s) of eq. 5.1's sub-gradient over the "
+        f"training days in {result.seconds:.1f} s; unary map {np.round(tuned.weights, 3)} + "
+        f"{tuned.intercept:.3f} (stage 2: {np.round(head.unary_weights_, 3)} + "
+        f"{head.intercept_:.3f})"
+    )
+    return MRFStage(None, test_logits, pred_up, unary_diff, report)

@@ -77,6 +77,7 @@ from seqpgm.market.data import (
     regression_targets,
     shift_warnings,
 )
+from seqpgm.market.end_to_end import E2E_FILE
 from seqpgm.market.indicators import FEATURE_SETS
 from seqpgm.market.metrics import (
     baselines,
@@ -119,13 +120,16 @@ RUN_FILES = (
     "metrics.json",
     "mrf_head.json",
     "envelope.png",
+    E2E_FILE,
     "auto_sectors.csv",
 )
 AUTO_SECTORS = "auto"
 """``sectors`` value asking for cliques clustered from the training days' return correlations."""
 MRF_VAL_FRACTION = 0.1
 """Validation share of the MRF models by default: the author's code split days 80/10/10."""
-_MRF_DEFAULTS = {"mrf_lines": 10, "mrf_c": 1000.0, "mrf_envelopes": "shared"}
+_MRF_DEFAULTS = {
+    "mrf_lines": 10, "mrf_c": 1000.0, "mrf_envelopes": "shared", "e2e_epochs": 1, "e2e_lr": 3e-4,
+}  # fmt: skip
 _ENVELOPE_SHARING = ("shared", "per_sector")
 _FORMAT = "seqpgm.market.checkpoint/1"
 _CHECKPOINT_KEYS = {
@@ -188,6 +192,10 @@ class TrainConfig:
     mrf_lines, mrf_c, mrf_envelopes : optional
         MRF models only: K lines per envelope (default 10), the slack weight C of eq. 4.34
         (1000) and ``'shared'`` (one envelope, the thesis) or ``'per_sector'``.
+    e2e_epochs, e2e_lr : optional
+        MRF models only: epochs of the end-to-end stage after stage 2 (eq. 5.1's
+        sub-gradient through the unary map into the network, on the training days; default
+        1, 0 skips it) and its Adam step size (3e-4).
     seed : int
     policy : dict of str to str
         :class:`~seqpgm.market.LoadPolicy` settings; the ones not given take their defaults.
@@ -220,6 +228,8 @@ class TrainConfig:
     mrf_lines: int | None = None
     mrf_c: float | None = None
     mrf_envelopes: str | None = None
+    e2e_epochs: int | None = None
+    e2e_lr: float | None = None
     seed: int = 0
     policy: dict[str, str] = field(default_factory=dict)
     tz: str | None = None
@@ -305,6 +315,10 @@ class TrainConfig:
                 object.__setattr__(self, name, default)
         _positive_int(self.mrf_lines, "mrf_lines")
         _number(self.mrf_c, "mrf_c", low=0.0, strict=True)
+        epochs = self.e2e_epochs
+        if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
+            raise ConfigError(f"e2e_epochs must be an integer ≥ 0, got {epochs!r}")
+        _number(self.e2e_lr, "e2e_lr", low=0.0, strict=True)
         if self.mrf_envelopes not in _ENVELOPE_SHARING:
             raise ConfigError(
                 f"mrf_envelopes must be one of {', '.join(_ENVELOPE_SHARING)}; got "
@@ -695,6 +709,8 @@ _FLAGS = {
     "mrf_lines": "--mrf-lines",
     "mrf_c": "--mrf-c",
     "mrf_envelopes": "--mrf-envelopes",
+    "e2e_epochs": "--e2e-epochs",
+    "e2e_lr": "--e2e-lr",
     "seed": "--seed",
     "tz": "--tz",
 }
@@ -1172,14 +1188,16 @@ def _finish(
         model.load_state_dict(state.best)
         echo(f"evaluating the weights of epoch {state.best_epoch} (best validation accuracy)")
     train_labels = _train_labels(dataset, config.labels)
-    mrf = None
+    mrf = two_stage = None
     if config.has_mrf:
-        from seqpgm.market.stage2 import run_stage2
+        from seqpgm.market.stage2 import run_end_to_end, run_stage2
 
         if sectors is None:
             raise ConfigError(f"{config.model} needs sectors, the cliques of its MRF")
         mrf = run_stage2(model, dataset, config, sectors, run, echo)
-    metrics = _score(model, dataset, config, "test", run, sectors, train_labels, mrf)
+        if config.e2e_epochs:
+            two_stage, mrf = mrf, run_end_to_end(model, mrf, dataset, config, run, echo)
+    metrics = _score(model, dataset, config, "test", run, sectors, train_labels, mrf, two_stage)
     metrics["epoch_evaluated"] = state.best_epoch or state.epoch
     write_json(run / "metrics.json", metrics)
     for line in _summary(metrics):
@@ -1197,17 +1215,25 @@ def _score(
     sectors: Sectors | None,
     train_labels: dict[str, int],
     mrf: MRFStage | None = None,
+    two_stage: MRFStage | None = None,
 ) -> dict[str, Any]:
     """Predict ``split``, write predictions.parquet into ``out``, return the metrics.
 
     ``train_labels`` (class → training samples) gives the majority-class baseline. With
     ``mrf`` (stage 2 on the same samples) the metrics are the MRF's, the network's alone
     under ``without_mrf``, and predictions.parquet gains ``pred_mrf`` and ``unary_diff_mrf``.
+    With ``two_stage`` too (``mrf`` is then the end-to-end stage's), the two-stage model's
+    metrics are under ``without_e2e``, ``without_mrf`` is stage 1's network alone, and
+    predictions.parquet gains ``pred_two_stage``.
     """
     samples = dataset.indices(split)
     if samples.size == 0:
         raise DataError(f"the {split} split of the data holds no samples")
-    logits = mrf.logits if mrf is not None else predict_logits(model, dataset, samples)
+    network_stage = two_stage if two_stage is not None else mrf
+    if network_stage is not None:
+        logits = network_stage.logits
+    else:
+        logits = predict_logits(model, dataset, samples)
     probs = _softmax(logits)
     pred_class = probs.argmax(1)
     label3 = dataset.label3[samples]
@@ -1234,6 +1260,8 @@ def _score(
     if mrf is not None:
         table["pred_mrf"] = mrf.pred_up
         table["unary_diff_mrf"] = mrf.unary_diff
+    if two_stage is not None:
+        table["pred_two_stage"] = two_stage.pred_up
     atomic_write(out / "predictions.parquet", lambda tmp: table.to_parquet(tmp, index=False))
     metrics: dict[str, Any] = {"split": split, **binary_metrics(label_up, pred_up)}
     network: dict[str, Any] = metrics if mrf is None else binary_metrics(label_up, network_up)
@@ -1243,6 +1271,10 @@ def _score(
         metrics["without_mrf"] = network
         metrics["mrf_gain"] = {k: metrics[k] - network[k] for k in _TABLE_METRICS}
         metrics["mrf"] = mrf.report
+    if two_stage is not None:
+        before = binary_metrics(label_up, two_stage.pred_up.astype(bool))
+        metrics["without_e2e"] = before
+        metrics["e2e_gain"] = {k: metrics[k] - before[k] for k in _TABLE_METRICS}
     metrics["model"] = config.model
     metrics["features"] = config.features
     majority = max(train_labels, key=train_labels.get) if train_labels else "not up"
@@ -1288,6 +1320,13 @@ def _summary(metrics: dict[str, Any]) -> list[str]:
             f"without it (stage 1 alone); the MRF's gain: "
             + ", ".join(f"{k} {100 * gain[k]:+.2f} points" for k in _TABLE_METRICS)
         )
+    if "without_e2e" in metrics:
+        before, gain = metrics["without_e2e"], metrics["e2e_gain"]
+        lines.append(
+            f"{metrics['split']}: accuracy {before['accuracy']:.2%}, F1 {before['f1']:.2%} "
+            "before the end-to-end stage (two-stage); its gain: "
+            + ", ".join(f"{k} {100 * gain[k]:+.2f} points" for k in _TABLE_METRICS)
+        )
     if "baselines" in metrics:
         majority, up = metrics["baselines"]["majority"], metrics["baselines"]["always_up"]
         named = repr(majority["class"])
@@ -1316,7 +1355,8 @@ class Run:
     """A trained run, loaded back: its config, model (evaluation mode) and scaler.
 
     ``partial`` is set when training was stopped inside an epoch (the weights are those of
-    that moment; ``train(..., resume=True)`` finishes the run).
+    that moment; ``train(..., resume=True)`` finishes the run). ``end_to_end`` is True for an
+    MRF model whose end-to-end stage ran: ``model`` then holds the weights after it.
     """
 
     path: Path
@@ -1327,11 +1367,13 @@ class Run:
     epoch_evaluated: int
     saved: dict[str, Any]
     partial: dict[str, Any] | None = None
+    end_to_end: bool = False
 
 
 def load_run(run: str | os.PathLike[str]) -> Run:
     """Load the config, scaler and model of a run directory (the best validation weights when
-    the run had a validation part, else the last epoch's).
+    the run had a validation part, else the last epoch's; an MRF model's after its end-to-end
+    stage, from ``e2e.pt``).
 
     Raises
     ------
@@ -1359,10 +1401,29 @@ def load_run(run: str | os.PathLike[str]) -> Run:
         )
     weights = checkpoint["best"] if checkpoint["best"] is not None else checkpoint["model"]
     _restore(model, weights, path / "checkpoint.pt", "model")
+    end_to_end = bool(config.has_mrf and config.e2e_epochs)
+    if end_to_end:
+        _restore(model, _end_to_end_weights(path), path / E2E_FILE, "model")
     model.eval()
     epoch = int(checkpoint["epoch"])
     evaluated = checkpoint["best_epoch"] or epoch
-    return Run(path, config, model, scaler, epoch, evaluated, saved, checkpoint.get("partial"))
+    partial = checkpoint.get("partial")
+    return Run(path, config, model, scaler, epoch, evaluated, saved, partial, end_to_end)
+
+
+def _end_to_end_weights(run: Path) -> Any:
+    """The network's weights after the end-to-end stage, from ``run/e2e.pt``."""
+    path = run / E2E_FILE
+    if not path.is_file():
+        raise DataError(
+            f"{run} holds no {E2E_FILE}: its training stopped before the end-to-end stage "
+            "finished; resume the training to run it (stage 1 is not trained again)"
+        )
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        return state["model"]
+    except Exception as exc:
+        raise DataError(f"{path} cannot be read as end-to-end weights ({exc!r})") from None
 
 
 def evaluate(
@@ -1423,7 +1484,7 @@ def evaluate(
     if config.has_mrf:
         from seqpgm.market.stage2 import saved_stage
 
-        mrf = saved_stage(loaded.path, loaded.model, dataset, split)
+        mrf = saved_stage(loaded.path, loaded.model, dataset, split, loaded.end_to_end)
     metrics = _score(loaded.model, dataset, config, split, target, sectors, train_labels, mrf)
     metrics["epoch_evaluated"] = loaded.epoch_evaluated
     metrics["data"] = source
