@@ -124,10 +124,14 @@ def e2e_run(market, tmp_path_factory):
 def test_the_stage_reports_with_and_without_it(e2e_run, market, tmp_path):
     run, metrics = e2e_run
     assert (run / "e2e.pt").is_file()
-    saved = json.loads((run / "mrf_head.json").read_text())["end_to_end"]
+    head = json.loads((run / "mrf_head.json").read_text())
+    saved = head["end_to_end"]
     assert (saved["epochs"], saved["lr"], saved["fit_split"]) == (3, 3e-3, "train")
-    assert saved["unary_map"]["weights"] != json.loads((run / "mrf_head.json").read_text())[
-        "unary_map"]["weights"]  # fmt: skip
+    scores = [saved["start_score"]] + [row["score"] for row in saved["history"]]
+    assert saved["epoch_kept"] == int(np.argmax(scores))  # the first of the best
+    assert metrics["mrf"]["end_to_end"]["epoch_kept"] == saved["epoch_kept"]
+    same_map = saved["unary_map"]["weights"] == head["unary_map"]["weights"]
+    assert same_map == (saved["epoch_kept"] == 0)
     frame = pd.read_parquet(run / "predictions.parquet")
     truth = frame["label"].to_numpy()
     for column, key in (("pred_mrf", None), ("pred_two_stage", "without_e2e")):
@@ -146,6 +150,9 @@ def test_the_stage_reports_with_and_without_it(e2e_run, market, tmp_path):
         pd.read_parquet(plain / "predictions.parquet")["pred_mrf"], frame["pred_two_stage"]
     )
     assert before["accuracy"] == pytest.approx(metrics["without_e2e"]["accuracy"])
+    # the start's score is the two-stage model's MAP accuracy on the validation days
+    val = evaluate(plain, split="val", out=tmp_path / "val", echo=lambda line: None)
+    assert saved["start_score"] == pytest.approx(val["accuracy"])
 
 
 def test_the_stage_lowers_the_objective_and_trains_the_network(market):
@@ -182,6 +189,41 @@ def test_the_stage_lowers_the_objective_and_trains_the_network(market):
     for old, new in zip(start, model.parameters(), strict=True):
         assert not torch.equal(old, new.detach())
     assert np.any(result.unary_map.weights != 0.0)
+
+
+def _selection_case(market, scores):
+    """end_to_end with a validate that records the network and returns the given scores."""
+    dataset = make_dataset(load_bars(market / "bars.parquet"), "market", lag=10,
+                           test_fraction=0.2, val_fraction=0.1)  # fmt: skip
+    names, weights = sector_assignment(read_sectors(market / "sectors.csv"), dataset.symbols)
+    codes = np.array([sorted(set(names)).index(n) for n in names])
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(10 * 6, 3))
+    seen = []
+
+    def validate(network, unary_map):
+        assert not network.training
+        seen.append(({k: v.clone() for k, v in network.state_dict().items()}, unary_map))
+        return scores[len(seen) - 1]
+
+    settings = {"lr": 1e-2, "C": 1000.0, "grad_clip": 5.0, "batch_size": 256, "seed": 0}
+    result = end_to_end(model, UnaryMap(np.zeros(3), 0.0), ENVELOPE, dataset, codes, weights,
+                        epochs=len(scores) - 1, validate=validate, **settings,
+                        echo=lambda line: None)  # fmt: skip
+    return model, result, seen
+
+
+@pytest.mark.parametrize(("scores", "kept"), [([0.5, 0.6, 0.55], 1), ([0.5, 0.5, 0.4], 0),
+                                              ([0.1, 0.2, 0.3], 2)])  # fmt: skip
+def test_the_epoch_kept_is_the_best_validated_one(market, scores, kept):
+    model, result, seen = _selection_case(market, scores)
+    assert result.epoch_kept == kept and result.start_score == scores[0]
+    assert [row["score"] for row in result.history] == scores[1:]
+    state, unary_map = seen[kept]
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, state[key]), key
+    np.testing.assert_array_equal(result.unary_map.weights, unary_map.weights)
+    assert result.unary_map.intercept == unary_map.intercept
 
 
 def test_evaluate_rebuilds_the_tuned_model(e2e_run):

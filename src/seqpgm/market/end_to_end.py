@@ -17,7 +17,10 @@ network by autograd.
 
 The envelope stays at its stage-2 fit: on the training days the network's logits are
 over-confident (the reason §5.6.1 fits stage 2 elsewhere), and an envelope fitted to them
-would learn to be ignored; eq. 5.1 is the unary part (``docs/deviations.md``).
+would learn to be ignored; eq. 5.1 is the unary part. With a ``validate`` score (the run's:
+MAP accuracy on the validation days) the epoch kept is the best of the epochs and of the
+start, so the stage never returns a model that scores worse there than the two stages did
+(``docs/deviations.md``).
 """
 
 from __future__ import annotations
@@ -67,16 +70,23 @@ class EndToEndResult:
     Attributes
     ----------
     unary_map : UnaryMap
-        The map after the last epoch.
+        The map of the epoch kept.
     history : list of dict
         One row per epoch: ``epoch``, ``hinge`` (mean over the training steps of the epoch,
-        before each step's update), ``steps``, ``seconds``.
+        before each step's update), ``steps``, ``seconds``, and ``score`` with ``validate``.
     seconds : float
+    epoch_kept : int
+        The epoch whose network and map are kept: the last one without ``validate``, else the
+        best-scoring (0: the start, ties to the earlier).
+    start_score : float or None
+        ``validate`` of the start.
     """
 
     unary_map: UnaryMap
     history: list[dict[str, float]]
     seconds: float
+    epoch_kept: int
+    start_score: float | None = None
 
 
 def _envelope_sums(
@@ -173,6 +183,7 @@ def end_to_end(
     batch_size: int,
     seed: int,
     per_sector_envelopes: bool = False,
+    validate: Callable[[nn.Module, UnaryMap], float] | None = None,
     echo: Callable[[str], None] = print,
 ) -> EndToEndResult:
     """Train ``model`` and the unary map together by sub-gradient steps of eq. 4.34 / 5.1.
@@ -203,6 +214,9 @@ def end_to_end(
         Seeds the order of the steps and the dropout masks of every epoch.
     per_sector_envelopes : bool
         One envelope per sector (``envelopes`` is then indexed by sector code).
+    validate : callable, optional
+        ``validate(model, unary_map)`` → a score, higher is better, of the model in evaluation
+        mode on days the stage does not train on; the best epoch (or the start) is kept.
     echo : callable
 
     Returns
@@ -225,6 +239,11 @@ def end_to_end(
     optimizer = torch.optim.Adam(parameters, lr=lr)
     history: list[dict[str, float]] = []
     n_steps = steps.sample.shape[0]
+    kept, best, start_score = 0, None, None
+    if validate is not None:
+        model.eval()
+        best = start_score = validate(model, unary_map)
+        saved = _snapshot(model, weights, intercept)
     with torch.random.fork_rng(devices=[]), stop_requests() as stop:
         for epoch in range(epochs):
             began = time.perf_counter()
@@ -262,11 +281,35 @@ def end_to_end(
                 "steps": counted,
                 "seconds": time.perf_counter() - began,
             }
-            history.append(row)
-            echo(
+            line = (
                 f"end-to-end epoch {epoch + 1}/{epochs}: mean structured hinge "
-                f"{row['hinge']:.4f} over {counted:,} training steps ({row['seconds']:.1f} s)"
+                f"{row['hinge']:.4f} over {counted:,} training steps"
             )
+            if validate is not None:
+                model.eval()
+                row["score"] = validate(model, _current(weights, intercept))
+                line += f", validation score {row['score']:.4f}"
+                if row["score"] > best:
+                    kept, best = epoch + 1, row["score"]
+                    saved = _snapshot(model, weights, intercept)
+            else:
+                kept = epoch + 1
+            history.append(row)
+            echo(f"{line} ({row['seconds']:.1f} s)")
     model.eval()
-    tuned = UnaryMap(weights.detach().numpy().copy(), float(intercept.detach()))
-    return EndToEndResult(tuned, history, time.perf_counter() - started)
+    tuned = _current(weights, intercept)
+    if validate is not None:
+        model.load_state_dict(saved[0])
+        tuned = saved[1]
+    return EndToEndResult(tuned, history, time.perf_counter() - started, kept, start_score)
+
+
+def _current(weights: torch.Tensor, intercept: torch.Tensor) -> UnaryMap:
+    return UnaryMap(weights.detach().numpy().copy(), float(intercept.detach()))
+
+
+def _snapshot(
+    model: nn.Module, weights: torch.Tensor, intercept: torch.Tensor
+) -> tuple[dict[str, torch.Tensor], UnaryMap]:
+    state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    return state, _current(weights, intercept)

@@ -397,7 +397,9 @@ def _label_split(
     return pred_up, unary_diff
 
 
-_E2E_REPORT_KEYS = ("epochs", "lr", "fit_split", "fit_steps", "seconds")
+_E2E_REPORT_KEYS = (
+    "epochs", "lr", "fit_split", "fit_steps", "seconds", "selected_by", "start_score", "epoch_kept",
+)  # fmt: skip
 
 
 def _e2e_report(saved: dict[str, Any]) -> dict[str, Any]:
@@ -415,7 +417,8 @@ def run_end_to_end(
     """The end-to-end stage (eq. 5.1) after stage 2; the test days labelled again.
 
     ``model`` is trained in place, from stage 1's weights and stage 2's unary map, with
-    stage 2's envelope(s) held (:func:`seqpgm.market.end_to_end.end_to_end`). Writes
+    stage 2's envelope(s) held (:func:`seqpgm.market.end_to_end.end_to_end`), and ends at
+    the epoch (or the start) whose MAP is most accurate on the validation days. Writes
     ``e2e.pt`` (the network's weights after it) and adds ``end_to_end`` (the tuned map, the
     settings and the epochs' hinge) to ``mrf_head.json``.
 
@@ -438,6 +441,19 @@ def run_end_to_end(
     if head is None:
         raise DataError("the end-to-end stage needs the fitted stage-2 head, not a saved one")
     per_sector = head.envelopes == "per_sector"
+    envelopes = head.envelopes_ if per_sector else head.envelopes_[:1]
+    val_idx = dataset.indices(FIT_SPLIT)
+    val_truth = dataset.binary[val_idx]
+
+    def validation_accuracy(network: nn.Module, unary_map: UnaryMap) -> float:
+        """MAP accuracy on the validation days (stage 2's), which the stage never trains on."""
+        logits = predict_logits(network, dataset, val_idx)
+        pred_up, _ = _label_split(
+            dataset, FIT_SPLIT, logits, head.sector_codes_, head.index_weights_, per_sector,
+            envelopes, unary_map,
+        )  # fmt: skip
+        return float(np.mean(pred_up == val_truth))
+
     result = end_to_end(
         model,
         UnaryMap(head.unary_weights_.astype(np.float64), head.intercept_),
@@ -452,6 +468,7 @@ def run_end_to_end(
         batch_size=config.batch_size,
         seed=config.seed,
         per_sector_envelopes=per_sector,
+        validate=validation_accuracy,
         echo=echo,
     )
     state = {k: v.detach().clone() for k, v in model.state_dict().items()}
@@ -464,6 +481,9 @@ def run_end_to_end(
         "fit_split": E2E_SPLIT,
         "fit_steps": int(result.history[0]["steps"]) if result.history else 0,
         "seconds": result.seconds,
+        "selected_by": f"MAP accuracy on the {FIT_SPLIT} days",
+        "start_score": result.start_score,
+        "epoch_kept": result.epoch_kept,
         "unary_map": {
             **saved["unary_map"],
             "weights": tuned.weights.tolist(),
@@ -473,15 +493,20 @@ def run_end_to_end(
     }
     write_json(out / "mrf_head.json", saved)
     test_logits = predict_logits(model, dataset, dataset.indices("test"))
-    envelopes = head.envelopes_ if per_sector else head.envelopes_[:1]
     pred_up, unary_diff = _label_split(
         dataset, "test", test_logits, head.sector_codes_, head.index_weights_, per_sector,
         envelopes, tuned,
     )  # fmt: skip
     report = {**stage.report, "end_to_end": _e2e_report(saved["end_to_end"])}
+    kept = (
+        f"kept epoch {result.epoch_kept}"
+        if result.epoch_kept
+        else "kept the two-stage model (no epoch beat it)"
+    )
     echo(
         f"end-to-end stage: {config.e2e_epochs} epoch(s) of eq. 5.1's sub-gradient over the "
-        f"training days in {result.seconds:.1f} s; unary map {np.round(tuned.weights, 3)} + "
+        f"training days in {result.seconds:.1f} s; {kept} by the validation days' MAP accuracy "
+        f"(two-stage {result.start_score:.2%}); unary map {np.round(tuned.weights, 3)} + "
         f"{tuned.intercept:.3f} (stage 2: {np.round(head.unary_weights_, 3)} + "
         f"{head.intercept_:.3f})"
     )
