@@ -48,7 +48,7 @@ def _rows(text):
 def test_runs_are_grouped_by_their_config_and_pooled_over_seeds(runs):
     text = format_runs_table(read_runs(runs), "markdown")
     header = text.splitlines()[0]
-    assert "csi200/bars.parquet Accuracy" in header and "csi300/bars.parquet F1" in header
+    assert "csi200 Accuracy" in header and "csi300 F1" in header
     rows = {row[1]: row for row in _rows(text)}
     assert set(rows) == {"majority class", "DARNN (epochs=5)", "DARNN (epochs=1)", "MMPL"}
     darnn = rows["DARNN (epochs=5)"]
@@ -73,10 +73,8 @@ def test_best_is_bold_per_dataset_and_metric_ties_included(runs):
 def test_csv_and_latex(runs):
     lines = format_runs_table(read_runs(runs), "csv").splitlines()
     assert lines[0] == "data_set,model,dataset,metric,mean,std,n,best"
-    assert (
-        'Market,"DARNN (epochs=5)","csi200/bars.parquet",accuracy,61.0000,1.4142,2,false' in lines
-    )
-    assert 'Market,"MMPL","csi200/bars.parquet",f1,70.0000,0.0000,1,true' in lines
+    assert 'Market,"DARNN (epochs=5)","csi200",accuracy,61.0000,1.4142,2,false' in lines
+    assert 'Market,"MMPL","csi200",f1,70.0000,0.0000,1,true' in lines
     latex = format_runs_table(read_runs(runs), "latex")
     assert latex.startswith("\\begin{tabular}") and "\\textbf{65.00}" in latex
     assert "61.00 $\\pm$ 1.41 (2)" in latex
@@ -86,3 +84,18 @@ def test_a_directory_without_a_run_is_a_data_error(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DataError, match=r"holds no config\.json"):
         read_runs([tmp_path / "empty"])
+
+
+@pytest.mark.parametrize(
+    ("sources", "labels"),
+    [
+        (["/runs/synth/bars.parquet"], ["synth"]),
+        (["/a/csi200/bars.parquet", "/b/csi200/bars.parquet"], ["a/csi200", "b/csi200"]),
+        (["/data/a.csv", "/data/b.parquet"], ["a.csv", "b.parquet"]),
+        (["prices.csv"], ["prices.csv"]),
+    ],
+)
+def test_dataset_columns_are_named_by_what_tells_them_apart(sources, labels):
+    from seqpgm.market.table import _dataset_labels
+
+    assert [_dataset_labels(sources)[s] for s in sources] == labels

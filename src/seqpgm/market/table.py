@@ -116,8 +116,15 @@ def read_runs(runs: Sequence[str | os.PathLike[str]]) -> list[RunResult]:
 
 
 def _dataset_labels(sources: Sequence[str]) -> dict[str, str]:
-    """The shortest trailing parts of the data paths that tell the datasets apart."""
+    """The shortest trailing parts of the data paths that tell the datasets apart.
+
+    A file name that every source shares (``bars.parquet``, as ``seqpgm market synth``
+    writes it) says nothing: the folders name the datasets then (``csi200``, ``csi300``).
+    """
     parts = {s: Path(s).parts for s in sources}
+    names = {p[-1] for p in parts.values() if p}
+    if len(names) == 1 and all(len(p) > 1 for p in parts.values()):
+        parts = {s: p[:-1] for s, p in parts.items()}
     depth = 1
     while depth < max(len(p) for p in parts.values()):
         labels = {s: "/".join(p[-depth:]) for s, p in parts.items()}
