@@ -312,3 +312,19 @@ def test_tables_and_curves_read_each_task_of_a_transfer_run(tmp_path):
     second_curve = by_env["dmc-transfer:cartpole [2: cartpole/balance_sparse]"]
     assert second_curve["step"].min() == 110 and second_curve["mean"].max() == -110
     assert by_env["dmc-transfer:cartpole [1: cartpole/balance]"]["step"].max() == 100
+
+
+def test_the_table_of_transfer_runs_has_a_column_per_task(tmp_path):
+    import pandas as pd
+
+    from seqpgm.rl.analysis import final_returns, results_table
+
+    runs = [_hand_made_transfer_run(tmp_path / "a"), _hand_made_transfer_run(tmp_path / "b")]
+    text = results_table(final_returns(runs, at=200, window=3))
+    header = text.splitlines()[0]
+    assert "[1: cartpole/balance]" in header and "[2: cartpole/balance_sparse]" in header
+    assert "| sa | **9.0 ± 0.0 (2)** | **-190.0 ± 0.0 (2)** |" in text
+    # within one column the steps must agree: task 2 at 150 beside task 2 at 200 is refused
+    mixed = pd.concat([final_returns(runs[:1], at=200), final_returns(runs[1:], at=150)])
+    with pytest.raises(InputError, match=r"balance_sparse\] are at different steps"):
+        results_table(mixed)

@@ -63,7 +63,8 @@ def results_table(final: pd.DataFrame, fmt: str = "markdown") -> str:
     ------
     InputError
         For an unknown ``fmt``, a frame that lacks :func:`final_returns`' columns, is empty,
-        or mixes steps.
+        or mixes steps within an environment (a transfer run's first task is read at its
+        switch, so its two columns have steps of their own).
     """
     if fmt not in TABLE_FORMATS:
         raise InputError(f"fmt must be one of {', '.join(TABLE_FORMATS)}, got {fmt!r}")
@@ -74,19 +75,21 @@ def results_table(final: pd.DataFrame, fmt: str = "markdown") -> str:
         )
     if final.empty:
         raise InputError("results_table: the frame holds no run")
-    if final["at"].nunique() != 1:
+    # One step per column: a transfer run's first task is read at its switch, not at `at`.
+    steps = final.groupby("env", sort=False)["at"].unique()
+    mixed = steps[steps.map(len) > 1]
+    if not mixed.empty:
         raise InputError(
-            f"results_table: the runs are at different steps ({sorted(final['at'].unique())}); "
-            "make one table per step"
+            f"results_table: the runs of {mixed.index[0]} are at different steps "
+            f"({sorted(int(v) for v in mixed.iloc[0])}); make one table per step"
         )
-    at = int(final["at"].iloc[0])
     envs = unique_in_order(final["env"])
     algo_of = dict(zip(final["label"], final["algo"], strict=True))
     labels = ordered_labels(final["label"], algo_of)
     cells = _cells(final, labels, envs)
     if fmt == "csv":
         return _csv(cells, labels, envs, algo_of)
-    notes = _notes(final, at)
+    notes = _notes(final)
     if fmt == "markdown":
         return _markdown(cells, labels, envs, notes)
     return _latex(cells, labels, envs, notes)
@@ -144,17 +147,18 @@ def _cell_text(cell: _Cell | None, plus_minus: str) -> str | None:
     return f"{cell.mean:{number}}{plus_minus}{cell.std:{number}} ({count})"
 
 
-def _notes(final: pd.DataFrame, at: int) -> list[str]:
+def _notes(final: pd.DataFrame) -> list[str]:
     notes = [
         f"not at step {at}: {run} (reached {steps})"
-        for run, steps, reached in zip(
-            final["run"], final["steps_reached"], final["reached"], strict=True
+        for run, at, steps, reached in zip(
+            final["run"], final["at"], final["steps_reached"], final["reached"], strict=True
         )
         if not reached
     ]
     no_episode = final["reached"].astype(bool) & final["final_return"].isna()
     notes += [
-        f"no training episode finished by step {at}: {run}" for run in final["run"][no_episode]
+        f"no training episode finished by step {at}: {run}"
+        for run, at in zip(final["run"][no_episode], final["at"][no_episode], strict=True)
     ]
     if "upside_down_share" in final:
         flagged = final["upside_down_share"] > UPSIDE_DOWN_FLAG
