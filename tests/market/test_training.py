@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 import torch
 
-import seqpgm.market.training as training
+import seqpgm.market.scoring as scoring
 from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.market._cli import run_market_demo
 from seqpgm.market.synthetic import write_synthetic
@@ -274,10 +274,10 @@ def test_metrics_give_the_baselines_beside_the_model(one_epoch):
 
 def test_a_model_that_predicts_one_class_is_flagged(own_copy, monkeypatch):
     def always_not_up(model, dataset, samples, batch_size=2048):
-        return np.tile(np.array([0.7, 0.3], dtype=np.float32), (len(samples), 1))
+        return np.tile(np.log(np.array([0.7, 0.3], dtype=np.float32)), (len(samples), 1))
 
     lines = []
-    monkeypatch.setattr(training, "predict_proba", always_not_up)
+    monkeypatch.setattr(scoring, "predict_logits", always_not_up)
     metrics = evaluate(own_copy, echo=lines.append)
     assert metrics["constant_prediction"] == "not up" and metrics["predicted_up_rate"] == 0.0
     flagged = [line for line in lines if line.startswith("warning: the model predicts")]

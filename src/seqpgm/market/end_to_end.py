@@ -39,6 +39,7 @@ from seqpgm._util.interrupt import StopRequest, stop_requests
 from seqpgm.errors import InputError, InterruptedRunError
 from seqpgm.market.data import MarketDataset, make_panel
 from seqpgm.market.mrf_head import sector_batch
+from seqpgm.market.windows import _Windows
 from seqpgm.mrf.envelope import LowerLinearEnvelope
 from seqpgm.mrf.separable import SeparableBatch, separable_energy, separable_map
 
@@ -228,7 +229,7 @@ def end_to_end(
     InterruptedRunError
         On SIGINT / SIGTERM, between two steps.
     """
-    from seqpgm.market.training import _seed, _Windows
+    from seqpgm.market.training import _seed
 
     started = time.perf_counter()
     steps = _steps(dataset, batch_size)

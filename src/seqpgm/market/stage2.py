@@ -26,6 +26,7 @@ from seqpgm.errors import DataError
 from seqpgm.market.data import SPLITS, MarketDataset, Sectors, make_panel
 from seqpgm.market.end_to_end import E2E_FILE, UnaryMap
 from seqpgm.market.mrf_head import SectorMRFHead, sector_assignment, sector_batch
+from seqpgm.market.windows import predict_logits
 from seqpgm.mrf.envelope import LowerLinearEnvelope
 from seqpgm.mrf.learning import ConvergenceWarning
 from seqpgm.mrf.separable import separable_map
@@ -249,7 +250,6 @@ def run_stage2(
         symbol.
     """
     from seqpgm.market.plots import save_envelopes
-    from seqpgm.market.training import predict_logits
 
     val_idx, test_idx = dataset.indices(FIT_SPLIT), dataset.indices("test")
     if val_idx.size == 0:
@@ -338,7 +338,6 @@ def saved_stage(
     DataError
         When the run has no fitted MRF, or ``dataset`` holds symbols it had no sector for.
     """
-    from seqpgm.market.training import predict_logits
 
     saved = _saved_head(run)
     assignment = saved["assignment"]
@@ -435,7 +434,6 @@ def run_end_to_end(
     from seqpgm._util.io import atomic_write
     from seqpgm.market.end_to_end import FIT_SPLIT as E2E_SPLIT
     from seqpgm.market.end_to_end import end_to_end
-    from seqpgm.market.training import predict_logits
 
     head = stage.head
     if head is None:

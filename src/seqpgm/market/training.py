@@ -25,9 +25,13 @@ A run directory holds
     split (table 5.2), and per symbol (and per sector with a sectors file). For the MRF models
     these are the MRF's, with the stage-1 network's under ``without_mrf`` and the difference
     under ``mrf_gain``.
-``mrf_head.json``, ``envelope.png``, ``auto_sectors.csv``
-    MRF models only: the fitted head (envelope lines, unary map, convergence), its envelope(s)
-    plotted, and the clusters of ``--sectors auto``.
+``mrf_head.json``, ``envelope.png``, ``e2e.pt``, ``auto_sectors.csv``
+    MRF models only: the fitted head (envelope lines, unary map, convergence; the end-to-end
+    stage's map and epochs), its envelope(s) plotted, the network after the end-to-end stage
+    (:mod:`seqpgm.market.end_to_end`), and the clusters of ``--sectors auto``.
+
+The settings are :class:`~seqpgm.market.train_config.TrainConfig`; batches of windows and
+logits are :mod:`seqpgm.market.windows`; the metrics written are :mod:`seqpgm.market.scoring`.
 
 Runs are pure functions of the config and seed on CPU (for a fixed number of torch threads):
 the shuffle and dropout of epoch e are seeded by (seed, e), and a stop inside an epoch keeps
@@ -37,7 +41,6 @@ bit-identical to one that was not stopped. The caller's global torch RNG is left
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import shlex
@@ -57,7 +60,6 @@ from torch import nn
 from seqpgm import __version__
 from seqpgm._util.interrupt import StopRequest, stop_requests
 from seqpgm._util.io import atomic_write, output_dir, write_json
-from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, DataError, InputError, InterruptedRunError
 from seqpgm.market import multitask
 from seqpgm.market._epoch_stop import EpochStopError as _StopError
@@ -78,26 +80,20 @@ from seqpgm.market.data import (
     shift_warnings,
 )
 from seqpgm.market.end_to_end import E2E_FILE
-from seqpgm.market.indicators import FEATURE_SETS
 from seqpgm.market.metrics import (
-    baselines,
-    binary_metrics,
-    constant_prediction,
     format_table,
-    grouped_metrics,
 )
 from seqpgm.market.models import (
     DEFAULT_HIDDEN,
-    MMPL_MODELS,
-    MRF_MODELS,
-    RUN_MODELS,
     build_model,
-    default_dropout,
 )
 from seqpgm.market.models.mmpl import DEFAULT_HIDDEN_LOW
+from seqpgm.market.scoring import _score, _summary
+from seqpgm.market.train_config import AUTO_SECTORS, TrainConfig
+from seqpgm.market.windows import _Windows, predict_logits, predict_proba
 
 if TYPE_CHECKING:
-    from seqpgm.market.stage2 import MRFStage
+    pass
 
 __all__ = [
     "RUN_FILES",
@@ -123,260 +119,11 @@ RUN_FILES = (
     E2E_FILE,
     "auto_sectors.csv",
 )
-AUTO_SECTORS = "auto"
-"""``sectors`` value asking for cliques clustered from the training days' return correlations."""
-MRF_VAL_FRACTION = 0.1
-"""Validation share of the MRF models by default: the author's code split days 80/10/10."""
-_MRF_DEFAULTS = {
-    "mrf_lines": 10, "mrf_c": 1000.0, "mrf_envelopes": "shared", "e2e_epochs": 1, "e2e_lr": 3e-4,
-}  # fmt: skip
-_ENVELOPE_SHARING = ("shared", "per_sector")
 _FORMAT = "seqpgm.market.checkpoint/1"
 _CHECKPOINT_KEYS = {
     "epoch", "model", "optimizer", "history", "best", "best_epoch", "best_score", "scaler",
 }  # fmt: skip
-_LABEL_KINDS = ("three", "binary")
-_TABLE_METRICS = ("accuracy", "precision", "recall", "f1")
 Echo = Callable[[str], None]
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Everything a training run depends on.
-
-    Attributes
-    ----------
-    data : str
-        Bar file or directory (see :func:`~seqpgm.market.load_bars`).
-    model : {'lstm', 'alstm', 'darnn', 'mmpl', 'trend+multi', 'volat+multi', 'darnn-mrf', \
-'mmpl-mrf'}
-        A baseline of table 5.2, MMPL (§5.2.1), one of its ablations, or a two-stage model:
-        the network, then the sector MRF on its logits (§5.2.2, §5.6.1).
-    features : {'market', 'indicator'}
-    sectors : str, optional
-        Sectors file: checked, recorded, and used for per-sector metrics and as the MRF's
-        cliques; ``'auto'``: cliques clustered from the training days' return correlations
-        (:mod:`seqpgm.market.auto_sectors`). The MRF models need one.
-    n_sectors : int, optional
-        Clusters of ``sectors='auto'``; by default where the dendrogram's merge heights jump
-        most.
-    epochs : int
-    lag : int
-        Window length (thesis: 20).
-    labels : {'three', 'binary'}
-        Train on down / flat / up (the thesis' stage 1, §5.6.1) or on up / not up.
-    tolerance : float
-        Relative change of the close counted as flat.
-    hidden : int, optional
-        State size (default per model: :data:`~seqpgm.market.models.DEFAULT_HIDDEN`); for
-        MMPL, that of DARNN_multi (128).
-    hidden_low : int, optional
-        State size of MMPL's low-level modules (default 32, §5.3); MMPL models only.
-    task_weights : tuple of three floats, optional
-        Proportions of trend, volat and multi steps (default 0.25, 0.25, 0.5, §5.6.1),
-        renormalised over the tasks the model has; MMPL models only.
-    dropout : float, optional
-        Input dropout; default 0.2 for MMPL (§5.6.1) and 0 for the baselines (they train
-        better without, see docs/deviations.md).
-    grad_clip : float
-        The gradient-norm clip (§5.6.1: 5.0).
-    batch_size : int
-    lr, weight_decay : float
-        Adam's step size (the thesis gives none) and L2 penalty.
-    test_fraction, val_fraction : float
-        Days kept for testing (thesis 0.2) and for validation, the days just before the test
-        days (0: none; otherwise the epoch with the best validation accuracy is the one
-        evaluated). The MRF models fit stage 2 on the validation days (default 0.1, so
-        80/10/10 as the author's code) and evaluate stage 1's last epoch: stage 1 never
-        uses them.
-    mrf_lines, mrf_c, mrf_envelopes : optional
-        MRF models only: K lines per envelope (default 10), the slack weight C of eq. 4.34
-        (1000) and ``'shared'`` (one envelope, the thesis) or ``'per_sector'``.
-    e2e_epochs, e2e_lr : optional
-        MRF models only: epochs of the end-to-end stage after stage 2 (eq. 5.1's
-        sub-gradient through the unary map into the network, on the training days; default
-        1, 0 skips it) and its Adam step size (3e-4).
-    seed : int
-    policy : dict of str to str
-        :class:`~seqpgm.market.LoadPolicy` settings; the ones not given take their defaults.
-    tz : str, optional
-        The exchange's time zone (IANA name, e.g. ``America/New_York``): tz-aware timestamps
-        are converted to its wall clock (see :func:`~seqpgm.market.data.read_bars`).
-    adjust : bool
-        Back-adjust open, high, low and close by the adjusted close (needs both closes).
-    """
-
-    data: str
-    model: str = "darnn"
-    features: str = "market"
-    sectors: str | None = None
-    n_sectors: int | None = None
-    epochs: int = 5
-    lag: int = 20
-    labels: str = "three"
-    tolerance: float = 0.0
-    hidden: int | None = None
-    hidden_low: int | None = None
-    task_weights: tuple[float, float, float] | None = None
-    dropout: float | None = None
-    grad_clip: float = 5.0
-    batch_size: int = 256
-    lr: float = 3e-3
-    weight_decay: float = 0.0
-    test_fraction: float = 0.2
-    val_fraction: float | None = None
-    mrf_lines: int | None = None
-    mrf_c: float | None = None
-    mrf_envelopes: str | None = None
-    e2e_epochs: int | None = None
-    e2e_lr: float | None = None
-    seed: int = 0
-    policy: dict[str, str] = field(default_factory=dict)
-    tz: str | None = None
-    adjust: bool = False
-
-    def __post_init__(self) -> None:
-        choices = {"model": RUN_MODELS, "features": FEATURE_SETS, "labels": _LABEL_KINDS}
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ConfigError(
-                    f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}"
-                )
-        for name in ("epochs", "lag", "batch_size"):
-            _positive_int(getattr(self, name), name)
-        if self.hidden is not None:
-            _positive_int(self.hidden, "hidden")
-        self._check_multitask()
-        self._check_mrf()
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"seed must be an integer ≥ 0, got {self.seed!r}")
-        _number(self.lr, "lr", low=0.0, strict=True)
-        _number(self.weight_decay, "weight_decay", low=0.0)
-        _number(self.grad_clip, "grad_clip", low=0.0, strict=True)
-        _number(self.tolerance, "tolerance", low=0.0)
-        if self.dropout is None:
-            object.__setattr__(self, "dropout", default_dropout(self.network))
-        _number(self.dropout, "dropout", low=0.0, high=1.0)
-        check_zone(self.tz, "tz")
-        if not isinstance(self.adjust, bool):
-            raise ConfigError(f"adjust must be true or false, got {self.adjust!r}")
-        # Every policy spelled out, so that configs compare equal when they mean the same.
-        object.__setattr__(self, "policy", LoadPolicy.parse(self.policy).to_dict())
-
-    def _check_multitask(self) -> None:
-        """The MMPL-only settings: checked, and the task weights given their default."""
-        if self.network not in MMPL_MODELS:
-            for name in ("hidden_low", "task_weights"):
-                if getattr(self, name) is not None:
-                    raise ConfigError(
-                        f"{name} applies to {', '.join(MMPL_MODELS)} only, not to {self.model}"
-                    )
-            return
-        if self.hidden_low is not None:
-            _positive_int(self.hidden_low, "hidden_low")
-        weights = multitask.check_task_weights(self.task_weights, self.network)
-        object.__setattr__(self, "task_weights", weights)
-
-    def _check_mrf(self) -> None:
-        """The two-stage settings: checked, and given their defaults for the MRF models."""
-        if self.n_sectors is not None:
-            if self.sectors != AUTO_SECTORS:
-                raise ConfigError(
-                    f"n_sectors applies to sectors={AUTO_SECTORS!r} only, not to sectors "
-                    f"{self.sectors!r}"
-                )
-            _positive_int(self.n_sectors, "n_sectors")
-        if not self.has_mrf:
-            for name in _MRF_DEFAULTS:
-                if getattr(self, name) is not None:
-                    raise ConfigError(
-                        f"{name} applies to {', '.join(MRF_MODELS)} only, not to {self.model}"
-                    )
-            if self.val_fraction is None:
-                object.__setattr__(self, "val_fraction", 0.0)
-            return
-        self._check_mrf_head()
-        if self.sectors is None:
-            raise ConfigError(
-                f"{self.model} needs sectors, the MRF's cliques: a sectors file (symbol, "
-                f"sector[, weight]) or {AUTO_SECTORS!r} to cluster them from return correlations"
-            )
-        if self.val_fraction is None:
-            object.__setattr__(self, "val_fraction", MRF_VAL_FRACTION)
-        if self.val_fraction == 0:
-            raise ConfigError(
-                f"{self.model} fits its MRF on the validation days, so val_fraction must be "
-                f"> 0 (default {MRF_VAL_FRACTION}: 80/10/10 with test_fraction 0.2); got 0"
-            )
-
-    def _check_mrf_head(self) -> None:
-        for name, default in _MRF_DEFAULTS.items():
-            if getattr(self, name) is None:
-                object.__setattr__(self, name, default)
-        _positive_int(self.mrf_lines, "mrf_lines")
-        _number(self.mrf_c, "mrf_c", low=0.0, strict=True)
-        epochs = self.e2e_epochs
-        if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
-            raise ConfigError(f"e2e_epochs must be an integer ≥ 0, got {epochs!r}")
-        _number(self.e2e_lr, "e2e_lr", low=0.0, strict=True)
-        if self.mrf_envelopes not in _ENVELOPE_SHARING:
-            raise ConfigError(
-                f"mrf_envelopes must be one of {', '.join(_ENVELOPE_SHARING)}; got "
-                f"{self.mrf_envelopes!r}"
-            )
-
-    @property
-    def network(self) -> str:
-        """The network trained (at stage 1 for the MRF models): a name of ``MODELS``."""
-        return MRF_MODELS.get(self.model, self.model)
-
-    @property
-    def has_mrf(self) -> bool:
-        """True for the two-stage models (network + sector MRF)."""
-        return self.model in MRF_MODELS
-
-    @property
-    def is_multitask(self) -> bool:
-        """True for MMPL and its ablations (several tasks), MMPL+MRFs included."""
-        return self.network in MMPL_MODELS
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain values, for JSON."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any], where: str = "config") -> TrainConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are a ConfigError."""
-        check_known_keys(values, (f.name for f in dataclasses.fields(cls)), where)
-        try:
-            return cls(**values)
-        except TypeError as exc:
-            raise ConfigError(f"{where}: {exc}") from None
-
-    @property
-    def n_classes(self) -> int:
-        """3 for three-class labels, 2 for binary."""
-        return 3 if self.labels == "three" else 2
-
-    @property
-    def up_class(self) -> int:
-        """Index of the 'up' logit."""
-        return self.n_classes - 1
-
-
-def _positive_int(value: Any, name: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-
-
-def _number(
-    value: Any, name: str, low: float, high: float | None = None, strict: bool = False
-) -> None:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value)
-    ok = ok and (value > low if strict else value >= low) and (high is None or value < high)
-    if not ok:
-        bound = f"{'>' if strict else '≥'} {low:g}" + (f" and < {high:g}" if high else "")
-        raise ConfigError(f"{name} must be a number {bound}, got {value!r}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -430,50 +177,6 @@ def _optimizer(model: nn.Module, config: TrainConfig) -> Any:
 
 def _seed(*parts: int) -> int:
     return int(np.random.SeedSequence(list(parts)).generate_state(1, dtype=np.uint64)[0] >> 1)
-
-
-class _Windows:
-    """Batches of windows gathered from the feature rows (torch views of the dataset)."""
-
-    def __init__(self, dataset: MarketDataset, labels: np.ndarray):
-        self.features = torch.from_numpy(dataset.features)
-        self.ends = torch.from_numpy(dataset.ends)
-        self.labels = torch.from_numpy(labels.astype(np.int64))
-        self.offsets = torch.arange(1 - dataset.lag, 1)
-
-    def batch(self, samples: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = self.features[self.ends[samples].unsqueeze(1) + self.offsets]
-        return x, self.labels[samples]
-
-
-def predict_logits(
-    model: nn.Module, dataset: MarketDataset, samples: np.ndarray, batch_size: int = 2048
-) -> np.ndarray:
-    """Logits (N, n_classes), the softmax removed (stage 2 of §5.6.1), of ``samples`` (N,)."""
-    windows = _Windows(dataset, dataset.label3)
-    order = torch.from_numpy(np.asarray(samples, dtype=np.int64))
-    out = []
-    model.eval()
-    with torch.no_grad():
-        for start in range(0, order.numel(), batch_size):
-            x, _ = windows.batch(order[start : start + batch_size])
-            out.append(model(x))
-    if not out:
-        return np.zeros((0, 0), dtype=np.float32)
-    return torch.cat(out).numpy()
-
-
-def _softmax(logits: np.ndarray) -> np.ndarray:
-    if logits.size == 0:
-        return logits
-    return torch.softmax(torch.from_numpy(logits), dim=1).numpy()
-
-
-def predict_proba(
-    model: nn.Module, dataset: MarketDataset, samples: np.ndarray, batch_size: int = 2048
-) -> np.ndarray:
-    """Class probabilities (N, n_classes) of ``samples`` (N,), in evaluation mode."""
-    return _softmax(predict_logits(model, dataset, samples, batch_size))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1204,146 +907,6 @@ def _finish(
         echo(line)
     echo(f"wrote {run}")
     return metrics
-
-
-def _score(
-    model: nn.Module,
-    dataset: MarketDataset,
-    config: TrainConfig,
-    split: str,
-    out: Path,
-    sectors: Sectors | None,
-    train_labels: dict[str, int],
-    mrf: MRFStage | None = None,
-    two_stage: MRFStage | None = None,
-) -> dict[str, Any]:
-    """Predict ``split``, write predictions.parquet into ``out``, return the metrics.
-
-    ``train_labels`` (class → training samples) gives the majority-class baseline. With
-    ``mrf`` (stage 2 on the same samples) the metrics are the MRF's, the network's alone
-    under ``without_mrf``, and predictions.parquet gains ``pred_mrf`` and ``unary_diff_mrf``.
-    With ``two_stage`` too (``mrf`` is then the end-to-end stage's), the two-stage model's
-    metrics are under ``without_e2e``, ``without_mrf`` is stage 1's network alone, and
-    predictions.parquet gains ``pred_two_stage``.
-    """
-    samples = dataset.indices(split)
-    if samples.size == 0:
-        raise DataError(f"the {split} split of the data holds no samples")
-    network_stage = two_stage if two_stage is not None else mrf
-    if network_stage is not None:
-        logits = network_stage.logits
-    else:
-        logits = predict_logits(model, dataset, samples)
-    probs = _softmax(logits)
-    pred_class = probs.argmax(1)
-    label3 = dataset.label3[samples]
-    label_up = label3 == 2
-    network_up = pred_class == config.up_class
-    pred_up = network_up if mrf is None else mrf.pred_up.astype(bool)
-    codes = dataset.sample_symbols(samples)
-    symbols = np.asarray(dataset.symbols, dtype=object)
-    table = pd.DataFrame(
-        {
-            "symbol": symbols[codes].astype(str),
-            "timestamp": dataset.target_times(samples),
-            "window_end": dataset.timestamps[dataset.ends[samples]],
-            "split": split if split != "all" else np.asarray(SPLITS)[dataset.split[samples]],
-            "label3": np.asarray(LABELS)[label3],
-            "label": label_up.astype(np.int8),
-            "pred": network_up.astype(np.int8),
-            "prob_up": probs[:, config.up_class],
-        }
-    )
-    if config.n_classes == 3:
-        table["pred3"] = np.asarray(LABELS)[pred_class]
-        table["prob_down"], table["prob_flat"] = probs[:, 0], probs[:, 1]
-    if mrf is not None:
-        table["pred_mrf"] = mrf.pred_up
-        table["unary_diff_mrf"] = mrf.unary_diff
-    if two_stage is not None:
-        table["pred_two_stage"] = two_stage.pred_up
-    atomic_write(out / "predictions.parquet", lambda tmp: table.to_parquet(tmp, index=False))
-    metrics: dict[str, Any] = {"split": split, **binary_metrics(label_up, pred_up)}
-    network: dict[str, Any] = metrics if mrf is None else binary_metrics(label_up, network_up)
-    if config.n_classes == 3:
-        network["accuracy_3class"] = float((pred_class == label3).mean())
-    if mrf is not None:
-        metrics["without_mrf"] = network
-        metrics["mrf_gain"] = {k: metrics[k] - network[k] for k in _TABLE_METRICS}
-        metrics["mrf"] = mrf.report
-    if two_stage is not None:
-        before = binary_metrics(label_up, two_stage.pred_up.astype(bool))
-        metrics["without_e2e"] = before
-        metrics["e2e_gain"] = {k: metrics[k] - before[k] for k in _TABLE_METRICS}
-    metrics["model"] = config.model
-    metrics["features"] = config.features
-    majority = max(train_labels, key=train_labels.get) if train_labels else "not up"
-    metrics["baselines"] = baselines(label_up, majority == "up")
-    metrics["baselines"]["majority"]["class"] = majority
-    metrics["constant_prediction"] = constant_prediction(pred_up)
-    metrics["per_symbol"] = grouped_metrics(label_up, pred_up, codes, dataset.symbols)
-    if sectors is not None:
-        metrics["per_sector"] = _sector_metrics(label_up, pred_up, codes, dataset, sectors)
-    return metrics
-
-
-def _sector_metrics(
-    label_up: np.ndarray,
-    pred_up: np.ndarray,
-    codes: np.ndarray,
-    dataset: MarketDataset,
-    sectors: Sectors,
-) -> dict[str, dict[str, float | int]]:
-    lookup = {s: i for i, s in enumerate(dataset.symbols)}
-    out = {}
-    for name, members in zip(sectors.names, sectors.members, strict=True):
-        chosen = np.isin(codes, [lookup[s] for s in members if s in lookup])
-        if chosen.any():
-            out[name] = binary_metrics(label_up[chosen], pred_up[chosen])
-    return out
-
-
-def _summary(metrics: dict[str, Any]) -> list[str]:
-    """The lines printed after training and evaluation: the model, its baselines, a warning."""
-    lines = [
-        f"{metrics['split']}: accuracy {metrics['accuracy']:.2%}, precision "
-        f"{metrics['precision']:.2%}, recall {metrics['recall']:.2%}, F1 {metrics['f1']:.2%} "
-        f"over {metrics['n']:,} samples (up {metrics['up_rate']:.1%}, predicted up "
-        f"{metrics['predicted_up_rate']:.1%})"
-    ]
-    if "without_mrf" in metrics:
-        alone, gain = metrics["without_mrf"], metrics["mrf_gain"]
-        lines[0] += " with the MRF"
-        lines.append(
-            f"{metrics['split']}: accuracy {alone['accuracy']:.2%}, precision "
-            f"{alone['precision']:.2%}, recall {alone['recall']:.2%}, F1 {alone['f1']:.2%} "
-            f"without it (stage 1 alone); the MRF's gain: "
-            + ", ".join(f"{k} {100 * gain[k]:+.2f} points" for k in _TABLE_METRICS)
-        )
-    if "without_e2e" in metrics:
-        before, gain = metrics["without_e2e"], metrics["e2e_gain"]
-        lines.append(
-            f"{metrics['split']}: accuracy {before['accuracy']:.2%}, F1 {before['f1']:.2%} "
-            "before the end-to-end stage (two-stage); its gain: "
-            + ", ".join(f"{k} {100 * gain[k]:+.2f} points" for k in _TABLE_METRICS)
-        )
-    if "baselines" in metrics:
-        majority, up = metrics["baselines"]["majority"], metrics["baselines"]["always_up"]
-        named = repr(majority["class"])
-        if majority["class"] != majority["predicts"]:
-            named += f", so {majority['predicts']!r}"
-        lines.append(
-            f"baselines: the training samples' majority class ({named}) accuracy "
-            f"{majority['accuracy']:.2%}; always 'up' accuracy {up['accuracy']:.2%}, "
-            f"F1 {up['f1']:.2%}"
-        )
-    if metrics.get("constant_prediction"):
-        lines.append(
-            f"warning: the model predicts {metrics['constant_prediction']!r} for every one of "
-            f"the {metrics['n']:,} {metrics['split']} samples: it has learned no more than a "
-            "constant (see docs/deviations.md on DARNN and daily prices)"
-        )
-    return lines
 
 
 # ---------------------------------------------------------------------------------------------
