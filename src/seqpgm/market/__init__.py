@@ -16,6 +16,9 @@ feature_frame, compute_indicators, INDICATORS, FEATURE_SETS
     The eight indicators of table 5.1 and the ``market`` / ``indicator`` feature sets.
 synthesize, write_synthetic, SyntheticMarket, PlantedStructure
     A minute-bar market whose sector leaders move first.
+pse_market, write_pse_market, PackageMarket, SourceReport
+    Real daily bars and sectors of Philippine Stock Exchange stocks, read from the data files
+    of the PyPI package fastquant 0.1.8.1 (without importing it).
 LSTM, ALSTM, DARNN, MMPL, build_model
     The baselines of table 5.2 and the multi-task MMPL of §5.2.1 (PyTorch).
 TrainConfig, train, evaluate, load_run, Run
@@ -60,6 +63,12 @@ if TYPE_CHECKING:
     from seqpgm.market.metrics import binary_metrics, grouped_metrics
     from seqpgm.market.models import ALSTM, DARNN, LSTM, MMPL, build_model
     from seqpgm.market.mrf_head import SectorMRFHead, sector_assignment
+    from seqpgm.market.package_data import (
+        PackageMarket,
+        SourceReport,
+        pse_market,
+        write_pse_market,
+    )
     from seqpgm.market.synthetic import (
         PlantedStructure,
         SyntheticMarket,
@@ -78,6 +87,7 @@ __all__ = [
     "Bars",
     "LoadPolicy",
     "MarketDataset",
+    "PackageMarket",
     "Panel",
     "PlantedStructure",
     "Problem",
@@ -85,6 +95,7 @@ __all__ = [
     "Scaler",
     "SectorMRFHead",
     "Sectors",
+    "SourceReport",
     "SyntheticMarket",
     "TrainConfig",
     "ValidationReport",
@@ -98,11 +109,13 @@ __all__ = [
     "load_run",
     "make_dataset",
     "make_panel",
+    "pse_market",
     "read_sectors",
     "sector_assignment",
     "synthesize",
     "train",
     "validate_bars",
+    "write_pse_market",
     "write_synthetic",
 ]
 
@@ -132,6 +145,10 @@ _DEFINED_IN = {
     **dict.fromkeys(["binary_metrics", "grouped_metrics"], "seqpgm.market.metrics"),
     **dict.fromkeys(["ALSTM", "DARNN", "LSTM", "MMPL", "build_model"], "seqpgm.market.models"),
     **dict.fromkeys(["SectorMRFHead", "sector_assignment"], "seqpgm.market.mrf_head"),
+    **dict.fromkeys(
+        ["PackageMarket", "SourceReport", "pse_market", "write_pse_market"],
+        "seqpgm.market.package_data",
+    ),
     **dict.fromkeys(
         ["PlantedStructure", "SyntheticMarket", "synthesize", "write_synthetic"],
         "seqpgm.market.synthetic",

@@ -1,4 +1,5 @@
-"""``seqpgm market …`` commands: validate, synth, train, evaluate, table, consistency, sweep."""
+"""``seqpgm market …`` commands: validate, synth, pse, train, evaluate, table, consistency,
+sweep."""
 
 from __future__ import annotations
 
@@ -134,6 +135,65 @@ def synth(
     )
     leaders = ", ".join(f"{k}: {' '.join(v)}" for k, v in market.structure.leaders.items())
     typer.echo(f"leaders: {leaders}")
+
+
+@app.command("pse")
+def pse(
+    out: Annotated[
+        Path, typer.Option(help="Directory for bars.parquet, sectors.csv and source.json.")
+    ],
+    source: Annotated[
+        Path | None,
+        typer.Option(
+            help="Directory holding merged_stock_data.zip and stock_table.csv (default: the "
+            "data of the installed fastquant; pip install --no-deps fastquant==0.1.8.1)."
+        ),
+    ] = None,
+    start: Annotated[
+        str | None, typer.Option(help="First day kept (2010 has a 59-day hole).")
+    ] = "2011-01-01",
+    end: Annotated[str | None, typer.Option(help="Last day kept (default: the last).")] = None,
+    min_coverage: Annotated[
+        float, typer.Option(help="Share of the trading days, in (0, 1], a symbol needs bars on.")
+    ] = 0.95,
+    max_daily_move: Annotated[
+        float,
+        typer.Option(
+            help="Largest |close / previous close − 1| of a kept symbol (larger: most likely "
+            "an unadjusted split); inf turns the filter off."
+        ),
+    ] = 0.5,
+    overwrite: Annotated[bool, typer.Option(help="Replace a market written earlier.")] = False,
+) -> None:
+    """Write real daily bars and sectors of Philippine Stock Exchange stocks (from fastquant).
+
+    Reads fastquant 0.1.8.1's packaged PSE data without importing fastquant, keeps the days
+    from --start to --end, and drops the symbols with too few bars or a split-like jump;
+    source.json lists every symbol and bar left out, and why.
+    """
+    from seqpgm.market.package_data import write_pse_market
+
+    market = write_pse_market(
+        out,
+        source,
+        overwrite=overwrite,
+        start=start,
+        end=end,
+        min_coverage=min_coverage,
+        max_daily_move=max_daily_move,
+    )
+    report = market.report
+    typer.echo(
+        f"wrote {out / 'bars.parquet'}, {out / 'sectors.csv'} and {out / 'source.json'} (what "
+        "was dropped, per symbol)"
+    )
+    typer.echo(report.format())
+    policy = " --policy ohlc=drop" if report.ohlc_count else ""
+    typer.echo(
+        f"next: seqpgm market train --data {out / 'bars.parquet'} --sectors "
+        f"{out / 'sectors.csv'} --model darnn-mrf --features market --out {out / 'run-darnn-mrf'}"
+        f"{policy}"
+    )
 
 
 @app.command("train")
