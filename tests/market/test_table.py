@@ -99,3 +99,12 @@ def test_dataset_columns_are_named_by_what_tells_them_apart(sources, labels):
     from seqpgm.market.table import _dataset_labels
 
     assert [_dataset_labels(sources)[s] for s in sources] == labels
+
+
+def test_loading_settings_do_not_split_rows(tmp_path):
+    """A load policy that one dataset needs is the dataset's business, not a row of its own."""
+    a = _run(tmp_path / "a", "darnn-mrf", "/x/synth/bars.parquet", 0, 0.6)
+    b = _run(tmp_path / "b", "darnn-mrf", "/y/pse/bars.parquet", 0, 0.5, policy={"ohlc": "drop"})
+    text = format_runs_table(read_runs([a, b]), "markdown")
+    assert [row[1] for row in _rows(text)] == ["majority class", "DARNN+MRFs"]
+    assert "synth Accuracy" in text.splitlines()[0] and "pse Accuracy" in text.splitlines()[0]

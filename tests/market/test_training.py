@@ -66,6 +66,15 @@ def test_a_run_directory_holds_everything(market, tmp_path):
     assert len(pd.read_csv(run / "curves.csv")) == 2
 
 
+def test_the_data_source_is_recorded_as_an_absolute_path(market, tmp_path, monkeypatch):
+    """Tables tell datasets apart by it: "bars.parquet" from two folders is two datasets."""
+    monkeypatch.chdir(market)
+    train(_config(market, data="bars.parquet", epochs=1), tmp_path / "run", **QUIET)
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["config"]["data"] == "bars.parquet"  # as given, for the resume command
+    assert saved["data"]["source"] == str((market / "bars.parquet").resolve())
+
+
 def test_runs_are_deterministic_and_resume_bit_identical(market, tmp_path):
     straight = tmp_path / "straight"
     train(_config(market), straight, **QUIET)

@@ -254,7 +254,7 @@ def train(
         float | None,
         typer.Option(
             help="Share of days for validation (default 0; 0.1 for the MRF models, which fit "
-            "stage 2 on them: 80/10/10)."
+            "stage 2 on them: 70/10/20 with --test-fraction 0.2)."
         ),
     ] = None,
     mrf_lines: Annotated[

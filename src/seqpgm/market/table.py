@@ -39,7 +39,10 @@ _MODEL_NAMES = {
     "darnn-mrf": "DARNN+MRFs",
 }
 _FEATURE_NAMES = {"indicator": "Indicator", "market": "Market"}
-_IGNORED = ("seed", "data")
+# Not a model's setting: the seed, and what belongs to the dataset (which bars and how they
+# were loaded), which the columns show. The sectors stay (a shuffled or clustered list is a
+# row of its own), by file name.
+_IGNORED = ("seed", "data", "policy", "tz", "adjust")
 MAJORITY = "majority class"
 
 

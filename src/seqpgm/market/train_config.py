@@ -25,7 +25,8 @@ __all__ = ["AUTO_SECTORS", "MRF_VAL_FRACTION", "TrainConfig"]
 AUTO_SECTORS = "auto"
 """``sectors`` value asking for cliques clustered from the training days' return correlations."""
 MRF_VAL_FRACTION = 0.1
-"""Validation share of the MRF models by default: the author's code split days 80/10/10."""
+"""Validation share of the MRF models by default (70/10/20 with the test share of 0.2; the
+author's code had a validation part too, splitting 80/10/10)."""
 _MRF_DEFAULTS = {
     "mrf_lines": 10, "mrf_c": 1000.0, "mrf_envelopes": "shared", "e2e_epochs": 1, "e2e_lr": 3e-4,
 }  # fmt: skip
@@ -81,8 +82,8 @@ class TrainConfig:
         Days kept for testing (thesis 0.2) and for validation, the days just before the test
         days (0: none; otherwise the epoch with the best validation accuracy is the one
         evaluated). The MRF models fit stage 2 on the validation days (default 0.1, so
-        80/10/10 as the author's code) and evaluate stage 1's last epoch: stage 1 never
-        uses them.
+        70/10/20 with the default test share; the author's code split 80/10/10) and
+        evaluate stage 1's last epoch: stage 1 never uses them.
     mrf_lines, mrf_c, mrf_envelopes : optional
         MRF models only: K lines per envelope (default 10), the slack weight C of eq. 4.34
         (1000) and ``'shared'`` (one envelope, the thesis) or ``'per_sector'``.
@@ -200,7 +201,7 @@ class TrainConfig:
         if self.val_fraction == 0:
             raise ConfigError(
                 f"{self.model} fits its MRF on the validation days, so val_fraction must be "
-                f"> 0 (default {MRF_VAL_FRACTION}: 80/10/10 with test_fraction 0.2); got 0"
+                f"> 0 (default {MRF_VAL_FRACTION}: 70/10/20 with test_fraction 0.2); got 0"
             )
 
     def _check_mrf_head(self) -> None:

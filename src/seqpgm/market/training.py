@@ -261,7 +261,7 @@ def _describe_data(dataset: MarketDataset, bars: Bars, labels: str) -> dict[str,
         if chosen.size:
             days[name] = [str(chosen[0])[:10], str(chosen[-1])[:10], int(chosen.size)]
     return {
-        "source": bars.source,
+        "source": str(Path(bars.source).resolve()),  # tables tell datasets apart by it
         "frequency": dataset.frequency,
         "symbols": list(dataset.symbols),
         "feature_names": list(dataset.feature_names),
