@@ -160,10 +160,12 @@ def test_a_real_signal_stops_training_in_process(market, tmp_path, signal_number
             os.kill(os.getpid(), signal_number)
 
     run = tmp_path / "run"
+    # As found (a job started in the background by a shell without job control ignores SIGINT)
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with pytest.raises(InterruptedRunError, match="at the end of epoch 1;") as caught:
         train(_config(market, epochs=2), run, echo=echo, progress=False)
     assert caught.value.signal_number == signal_number
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    assert {s: signal.getsignal(s) for s in before} == before  # handlers restored
     assert torch.load(run / "checkpoint.pt", weights_only=True)["epoch"] == 1
 
 
