@@ -374,6 +374,11 @@ def test_a_killed_sweep_is_finished_by_a_second_call_without_redoing_finished_ru
     table = CliRunner().invoke(app, ["rl", "table", *run_dirs, "--at", "2000"])
     assert table.exit_code == 0, table.output
     assert "| ppo |" in table.output and "(2)" in table.output
+    # the sweep's --out itself stands for its runs
+    whole = CliRunner().invoke(app, ["rl", "table", str(out), "--at", "2000"])
+    assert whole.exit_code == 0 and whole.output == table.output, whole.output
+    plot = CliRunner().invoke(app, ["rl", "plot", str(out), "--out", str(tmp_path / "c.png")])
+    assert plot.exit_code == 0 and "4 runs" in plot.output, plot.output
 
 
 @pytest.fixture(scope="module")

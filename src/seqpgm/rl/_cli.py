@@ -172,8 +172,10 @@ def plot_command(
     over runs; one panel per environment, one colour per algorithm."""
     from seqpgm.rl.analysis import learning_curves, plot_learning_curves
     from seqpgm.rl.analysis._runs import group_notes, load_runs
+    from seqpgm.sweep.plan import sweep_run_dirs
 
     label_by = label_by or []
+    run_dirs = sweep_run_dirs(run_dirs)  # a sweep's --out stands for its runs
     runs = load_runs(run_dirs, label_by)
     if csv is not None:
         _check_output_file(csv, "--csv")
@@ -221,8 +223,10 @@ def table_command(
     reached --at are listed below."""
     from seqpgm.rl.analysis import final_returns, results_table
     from seqpgm.rl.analysis._runs import group_notes, load_runs
+    from seqpgm.sweep.plan import sweep_run_dirs
 
     label_by = label_by or []
+    run_dirs = sweep_run_dirs(run_dirs)  # a sweep's --out stands for its runs
     runs = load_runs(run_dirs, label_by)
     if out is not None:
         _check_output_file(out, "--out")

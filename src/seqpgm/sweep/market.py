@@ -35,8 +35,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +50,7 @@ from seqpgm.sweep.plan import (
     read_sweep_config,
     run_config,
     run_name,
+    sweep_run_dirs,
 )
 
 __all__ = [
@@ -192,21 +192,6 @@ def read_market_results(run_dir: Path) -> dict[str, Any]:
         "accuracy_%": None if accuracy is None else 100 * float(accuracy),
         "f1_%": None if f1 is None else 100 * float(f1),
     }
-
-
-def sweep_run_dirs(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
-    """``paths`` with each sweep directory (one holding ``.sweep/`` and no run of its own)
-    replaced by its run directories, in name order; other paths are kept as they are.
-
-    So ``seqpgm market table runs/t52`` reads what ``seqpgm market table runs/t52/*`` does.
-    """
-    expanded = []
-    for path in map(Path, paths):
-        if (path / SWEEP_DIR).is_dir() and not (path / "config.json").exists():
-            expanded += sorted(p for p in path.iterdir() if p.is_dir() and p.name != SWEEP_DIR)
-        else:
-            expanded.append(path)
-    return expanded
 
 
 # -- the config's parts --------------------------------------------------------------------------

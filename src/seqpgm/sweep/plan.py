@@ -8,16 +8,19 @@ engine (:mod:`seqpgm.sweep.engine`) knows runs only through this contract.
 
 from __future__ import annotations
 
+import os
 import re
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from seqpgm.errors import ConfigError
 
-__all__ = ["SWEEP_DIR", "SweepPlan", "SweepRun", "read_sweep_config", "run_name"]
+__all__ = [
+    "SWEEP_DIR", "SweepPlan", "SweepRun", "read_sweep_config", "run_name", "sweep_run_dirs",
+]  # fmt: skip
 
 SWEEP_DIR = ".sweep"
 """The sweep's own files under ``--out``: ``summary.json``, ``logs/``, the lock. Hidden, so that
@@ -151,3 +154,19 @@ def run_config(run_dir: Path) -> Path | None:
             )
         return None
     return config_path
+
+
+def sweep_run_dirs(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
+    """``paths`` with each sweep directory (one holding ``.sweep/`` and no run of its own)
+    replaced by its run directories, in name order; other paths are kept as they are.
+
+    So ``seqpgm market table runs/t52`` reads what ``seqpgm market table runs/t52/*`` does, and
+    ``seqpgm rl table runs/mujoco`` what ``… runs/mujoco/*`` does.
+    """
+    expanded = []
+    for path in map(Path, paths):
+        if (path / SWEEP_DIR).is_dir() and not (path / "config.json").exists():
+            expanded += sorted(p for p in path.iterdir() if p.is_dir() and p.name != SWEEP_DIR)
+        else:
+            expanded.append(path)
+    return expanded
