@@ -50,7 +50,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -91,9 +91,6 @@ from seqpgm.market.models.mmpl import DEFAULT_HIDDEN_LOW
 from seqpgm.market.scoring import _score, _summary
 from seqpgm.market.train_config import AUTO_SECTORS, TrainConfig
 from seqpgm.market.windows import _Windows, predict_logits, predict_proba
-
-if TYPE_CHECKING:
-    pass
 
 __all__ = [
     "RUN_FILES",
