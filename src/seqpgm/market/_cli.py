@@ -115,6 +115,14 @@ def synth(
     stocks_per_sector: Annotated[int, typer.Option(min=1, help="Stocks in each sector.")] = 6,
     days: Annotated[int, typer.Option(min=2, help="Trading days of 240 minute bars.")] = 20,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the generator.")] = 0,
+    shuffle_sectors: Annotated[
+        int | None,
+        typer.Option(
+            min=0,
+            help="A control: write sectors.csv with the sector labels permuted across the "
+            "symbols by this seed (the bars stay those of --seed).",
+        ),
+    ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace a market written earlier.")] = False,
 ) -> None:
     """Write a synthetic lead-lag market: minute bars and sectors (with planted leaders)."""
@@ -127,6 +135,7 @@ def synth(
         stocks_per_sector=stocks_per_sector,
         days=days,
         seed=seed,
+        shuffle_sectors=shuffle_sectors,
     )
     bars = market.bars
     typer.echo(
@@ -135,6 +144,12 @@ def synth(
     )
     leaders = ", ".join(f"{k}: {' '.join(v)}" for k, v in market.structure.leaders.items())
     typer.echo(f"leaders: {leaders}")
+    if shuffle_sectors is not None:
+        kept = int((market.sectors["sector"] == list(market.structure.sector)).sum())
+        typer.echo(
+            f"sectors.csv: labels shuffled with seed {shuffle_sectors}; {kept} of "
+            f"{len(market.sectors)} symbols keep their planted sector"
+        )
 
 
 @app.command("pse")

@@ -141,6 +141,7 @@ def synthesize(
     max_delay: int = 3,
     tick: float = 0.01,
     halflife: float | None = 240.0,
+    shuffle_sectors: int | None = None,
 ) -> SyntheticMarket:
     """Generate minute bars of ``n_sectors × stocks_per_sector`` stocks over ``days`` days.
 
@@ -172,6 +173,11 @@ def synthesize(
     halflife : float or None
         Half-life in bars of the pull of each log price back to its start (None: no pull, a
         pure random walk).
+    shuffle_sectors : int or None
+        None: ``sectors`` holds the planted sectors. An int: the control of a sector model,
+        ``sectors`` holds the sector labels permuted across the symbols with this seed (each
+        sector keeps its size, the weights are renormalised within the new sectors); the bars
+        and ``structure`` are those of the planted market, unchanged.
 
     Returns
     -------
@@ -182,6 +188,8 @@ def synthesize(
     _check_count(days, "days", 2)
     _check_count(bars_per_day, "bars_per_day", 1, 2 * _HALF_SESSION)
     _check_count(max_delay, "max_delay", 1)
+    if shuffle_sectors is not None:
+        _check_count(shuffle_sectors, "shuffle_sectors", 0)
     if not 0.0 <= phi < 1.0:
         raise InputError(f"phi must lie in [0, 1), got {phi}")
     if not 0.0 <= flat_prob < 1.0:
@@ -261,11 +269,16 @@ def synthesize(
             "amount": amount.T.ravel(),
         }
     )
+    listed_sector, listed_weight = sector_of, weight
+    if shuffle_sectors is not None:
+        # A generator of its own, so that the bars do not depend on the control's seed.
+        listed_sector = np.random.default_rng(shuffle_sectors).permutation(sector_of)
+        listed_weight = weight / np.bincount(listed_sector, weight)[listed_sector]
     sectors = pd.DataFrame(
         {
             "symbol": symbols,
-            "sector": [sector_names[j] for j in sector_of],
-            "weight": np.round(weight, 6),
+            "sector": [sector_names[j] for j in listed_sector],
+            "weight": np.round(listed_weight, 6),
         }
     )
     structure = PlantedStructure(
@@ -291,7 +304,8 @@ def write_synthetic(
     """Generate a market with :func:`synthesize` and write it into ``out``.
 
     Writes ``bars.parquet`` (the input format), ``sectors.csv`` (``symbol, sector, weight``)
-    and ``structure.json`` (the planted structure), each atomically.
+    and ``structure.json`` (the planted structure, and whether ``sectors.csv`` holds it or
+    labels shuffled by ``shuffle_sectors``), each atomically.
 
     Parameters
     ----------
@@ -306,5 +320,7 @@ def write_synthetic(
     directory: Path = output_dir(out, owns=SYNTH_FILES, overwrite=overwrite)
     atomic_write(directory / "bars.parquet", lambda tmp: market.bars.to_parquet(tmp, index=False))
     atomic_write(directory / "sectors.csv", lambda tmp: market.sectors.to_csv(tmp, index=False))
-    write_json(directory / "structure.json", market.structure.to_dict())
+    shuffled = options.get("shuffle_sectors")
+    listed = "planted" if shuffled is None else f"shuffled with seed {shuffled}"
+    write_json(directory / "structure.json", market.structure.to_dict() | {"sectors_csv": listed})
     return market

@@ -13,6 +13,9 @@ The config (``experiments/market_table52.toml`` is one)::
     [datasets.synthetic]            # required, one table or more: a synthetic market …
     synthetic = { sectors = 4, stocks_per_sector = 6, days = 20, seed = 0 }
 
+    [datasets.shuffled]             # … the same bars with shuffled sector labels (a control) …
+    synthetic = { sectors = 4, stocks_per_sector = 6, days = 20, seed = 0, shuffle_sectors = 0 }
+
     [datasets.csi]                  # … or bar data of your own
     bars = "data/csi/bars.parquet"  # a bar file or a directory of them
     sectors = "data/csi/sectors.csv"  # optional ("auto": clustered); the MRF models need it
@@ -70,6 +73,8 @@ _GRID_OPTIONAL = ("threads",)
 _RESULT_COLUMNS = ("epochs", "accuracy_%", "f1_%")
 _SYNTHETIC_OPTIONS = {"sectors": 1, "stocks_per_sector": 1, "days": 2, "seed": 0}
 """The options of ``seqpgm market synth`` a synthetic dataset takes, with their least values."""
+_SHUFFLE_OPTION = "shuffle_sectors"
+"""The optional one: the control of ``market synth --shuffle-sectors`` (absent: planted sectors)."""
 _SYNTHETIC_DEFAULTS = {"sectors": 4, "stocks_per_sector": 6, "days": 20, "seed": 0}
 _DATA_KEYS = ("bars", "sectors", "n_sectors", "tz", "adjust", "policy")
 _SPEC_FILE = "spec.json"  # written last: a market with it is complete
@@ -299,10 +304,13 @@ def _synthetic_dataset(spec: dict[str, Any], directory: Path, where: str) -> dic
     options = spec["synthetic"]
     if not isinstance(options, dict):
         raise ConfigError(f"{where}: synthetic must be a table of options, got {options!r}")
-    check_known_keys(options, _SYNTHETIC_OPTIONS, f"{where}: synthetic", what="option")
+    known = [*_SYNTHETIC_OPTIONS, _SHUFFLE_OPTION]
+    check_known_keys(options, known, f"{where}: synthetic", what="option")
     options = {**_SYNTHETIC_DEFAULTS, **options}
     for key, least in _SYNTHETIC_OPTIONS.items():
         _positive_int(options[key], f"{where}: synthetic.{key}", least)
+    if _SHUFFLE_OPTION in options:
+        _positive_int(options[_SHUFFLE_OPTION], f"{where}: synthetic.{_SHUFFLE_OPTION}", 0)
     existing = directory / _SPEC_FILE
     if existing.is_file():
         try:
@@ -485,6 +493,7 @@ def _ensure_synthetic(
             stocks_per_sector=options["stocks_per_sector"],
             days=options["days"],
             seed=options["seed"],
+            shuffle_sectors=options.get(_SHUFFLE_OPTION),
         )
         write_json(spec, options)
         size = math.prod(options[key] for key in ("sectors", "stocks_per_sector"))
