@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -14,7 +15,7 @@ from seqpgm.cli import app
 from seqpgm.errors import ConfigError
 from seqpgm.market.synthetic import write_synthetic
 from seqpgm.sweep import run_sweep
-from seqpgm.sweep.market import plan_market_sweep, sweep_run_dirs
+from seqpgm.sweep.market import _ensure_synthetic, plan_market_sweep, sweep_run_dirs
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -119,6 +120,25 @@ def test_the_table_52_experiment_reads(tmp_path):
     }
 
 
+def test_the_mrf_evidence_experiments_read_and_the_control_shuffles_the_same_market(tmp_path):
+    main = plan_market_sweep(ROOT / "experiments" / "market_mrf_evidence.toml", tmp_path / "m")
+    control = plan_market_sweep(ROOT / "experiments" / "market_mrf_shuffled.toml", tmp_path / "c")
+    assert {r.arguments["config"]["model"] for r in main.runs} == {"darnn-mrf", "mmpl-mrf"}
+    assert {r.arguments["config"]["model"] for r in control.runs} == {"mmpl-mrf"}
+    assert len(main.runs) == 6 and len(control.runs) == 3
+    planted = main.runs[0].arguments["synthetic"]
+    shuffled = control.runs[0].arguments["synthetic"]
+    assert shuffled == {**planted, "shuffle_sectors": 0}
+    # the first run of each writes its market: the same bars, other sector labels
+    for options, name in ((planted, "planted"), (shuffled, "shuffled")):
+        small = {**options, "days": 2}
+        _ensure_synthetic(tmp_path / name, small, lambda _: None)
+    bars = [pd.read_parquet(tmp_path / n / "bars.parquet") for n in ("planted", "shuffled")]
+    pd.testing.assert_frame_equal(*bars)
+    sectors = [pd.read_csv(tmp_path / n / "sectors.csv") for n in ("planted", "shuffled")]
+    assert not sectors[0]["sector"].equals(sectors[1]["sector"])
+
+
 GRID = '[grid]\nmodels = ["lstm"]\nfeatures = ["market"]\nseeds = [0]\nepochs = 1\n'
 SYNTH = "[datasets.s]\nsynthetic = { days = 3 }\n"
 
@@ -139,6 +159,10 @@ SYNTH = "[datasets.s]\nsynthetic = { days = 3 }\n"
         (GRID + "[datasets.s]\nbars = 'nope.parquet'\n", r"bars .*nope\.parquet does not exist"),
         (GRID + "[datasets.s]\nsynthetic = { dayz = 3 }\n", r"did you mean 'days'"),
         (GRID + "[datasets.s]\nsynthetic = { days = 1 }\n", r"synthetic.days must be .* ≥ 2"),
+        (
+            GRID + "[datasets.s]\nsynthetic = { shuffle_sectors = -1 }\n",
+            r"synthetic.shuffle_sectors must be an integer ≥ 0",
+        ),
         (GRID + SYNTH + "[train]\nbatch_sise = 8\n", r"did you mean 'batch_size'"),
         (GRID + SYNTH + "[train]\nseed = 8\n", r"\[train\] cannot set seed"),
         (GRID + SYNTH + "[train]\nlr = -1.0\n", r"run s_lstm_market_s0: .*lr"),

@@ -117,6 +117,43 @@ def test_write_and_read_back(tmp_path):
     assert sectors.names == ("S0", "S1") and not sectors.unassigned
     structure = json.loads((tmp_path / "structure.json").read_text())
     assert structure["delay"] == market.structure.delay.tolist()
+    assert structure["sectors_csv"] == "planted"
+
+
+def test_shuffled_sectors_permute_the_labels_and_keep_the_bars(tmp_path, market):
+    shuffled = synthesize(n_sectors=3, stocks_per_sector=4, days=6, seed=3, shuffle_sectors=1)
+    pd.testing.assert_frame_equal(shuffled.bars, market.bars)  # the same market …
+    assert shuffled.structure.sector == market.structure.sector  # … and the same truth
+    planted, listed = market.sectors, shuffled.sectors
+    assert listed["symbol"].tolist() == planted["symbol"].tolist()
+    assert (listed["sector"] != planted["sector"]).sum() >= 4  # labels moved …
+    assert sorted(listed["sector"]) == sorted(planted["sector"])  # … sizes kept
+    np.testing.assert_allclose(listed.groupby("sector")["weight"].sum(), 1.0, atol=1e-5)
+    again = synthesize(n_sectors=3, stocks_per_sector=4, days=6, seed=3, shuffle_sectors=1)
+    pd.testing.assert_frame_equal(again.sectors, listed)
+    other = synthesize(n_sectors=3, stocks_per_sector=4, days=6, seed=3, shuffle_sectors=2)
+    assert not other.sectors["sector"].equals(listed["sector"])
+    with pytest.raises(InputError, match="shuffle_sectors"):
+        synthesize(n_sectors=2, stocks_per_sector=2, days=2, shuffle_sectors=-1)
+
+    write_synthetic(tmp_path, n_sectors=3, stocks_per_sector=4, days=6, seed=3, shuffle_sectors=1)
+    structure = json.loads((tmp_path / "structure.json").read_text())
+    assert structure["sectors_csv"] == "shuffled with seed 1"
+    assert structure["sector"] == list(market.structure.sector)
+    written = pd.read_csv(tmp_path / "sectors.csv")
+    assert written["sector"].tolist() == listed["sector"].tolist()
+
+
+def test_synth_command_writes_the_shuffled_control(tmp_path):
+    args = ["synth", "--out", str(tmp_path), "--sectors", "2", "--stocks-per-sector", "3"]
+    result = runner.invoke(app, [*args, "--days", "2", "--shuffle-sectors", "4"])
+    assert result.exit_code == 0, result.output
+    kept = (pd.read_csv(tmp_path / "sectors.csv")["sector"] == ["S0"] * 3 + ["S1"] * 3).sum()
+    assert f"labels shuffled with seed 4; {kept} of 6 symbols keep their planted sector" in (
+        result.output
+    )
+    planted = json.loads((tmp_path / "structure.json").read_text())["sectors_csv"]
+    assert planted == "shuffled with seed 4"
 
 
 def test_synth_command_refuses_to_overwrite(tmp_path):
