@@ -1,4 +1,5 @@
 import io
+import warnings
 
 import dm_env
 import gymnasium as gym
@@ -353,3 +354,35 @@ def test_async_workers_leave_sigint_to_the_main_process(make):
         os.kill(process.pid, signal.SIGINT)
     envs.step(np.zeros((2, 1)))  # the workers still answer
     assert all(process.is_alive() for process in envs.processes)
+
+
+def test_mujoco_warnings_become_python_warnings_shown_once(capfd):
+    import mujoco
+
+    from seqpgm.rl.envs import make as env_make
+
+    route = env_make._route_mujoco_warnings.__wrapped__  # what the first make_env runs
+    before = mujoco.get_mju_user_warning()  # dm_control, once imported, sets its own
+    try:
+        mujoco.set_mju_user_warning(None)  # MuJoCo's default: print every warning
+        route()
+        handler = mujoco.get_mju_user_warning()
+        assert handler is env_make._warn_from_mujoco
+        with pytest.warns(env_make.MujocoWarning, match="^MuJoCo: a deprecated attribute$"):
+            handler("a deprecated attribute")
+        with warnings.catch_warnings(record=True) as shown:
+            warnings.simplefilter("default")  # Python's own: each message once per place
+            for _ in range(3):  # one compile per env: the same message, shown once
+                handler("printed once")
+        assert [str(w.message) for w in shown] == ["MuJoCo: printed once"]
+        captured = capfd.readouterr()
+        assert "printed once" not in captured.out + captured.err
+
+        def own(message):
+            return None
+
+        mujoco.set_mju_user_warning(own)  # a handler of the user's (or dm_control's) stays
+        route()
+        assert mujoco.get_mju_user_warning() is own
+    finally:
+        mujoco.set_mju_user_warning(before)

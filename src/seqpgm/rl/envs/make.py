@@ -6,6 +6,7 @@ import difflib
 import functools
 import numbers
 import signal
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -154,8 +155,30 @@ def _make_in_worker(env_id: str, seed: int, max_episode_steps: int | None) -> St
     return _make_one(env_id, seed, max_episode_steps)
 
 
+class MujocoWarning(UserWarning):
+    """A warning of the MuJoCo library (its model compiler or the simulation)."""
+
+
+def _warn_from_mujoco(message: str) -> None:
+    warnings.warn(f"MuJoCo: {message}", MujocoWarning, stacklevel=2)
+
+
+@functools.cache
+def _route_mujoco_warnings() -> None:
+    """Turn MuJoCo's warnings, which it prints for every model it compiles (gymnasium's
+    HalfCheetah: a deprecated ``settotalmass``, once per env and evaluation), into Python
+    warnings: shown once per message, and filterable. Left alone when a handler is set."""
+    try:
+        import mujoco
+    except ImportError:
+        return
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_warn_from_mujoco)
+
+
 def _make_one(env_id: str, seed: int, max_episode_steps: int | None) -> StateWrapper:
     """One sub-env: the task, its time limit, action clipping and the state wrapper outside."""
+    _route_mujoco_warnings()
     env: gym.Env
     if env_id.startswith(DMC_PREFIX):
         env = DMCEnv(*parse_dmc_id(env_id), seed=seed)
