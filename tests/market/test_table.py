@@ -3,7 +3,9 @@
 import json
 
 import pytest
+from typer.testing import CliRunner
 
+from seqpgm.cli import app
 from seqpgm.errors import DataError
 from seqpgm.market.table import format_runs_table, read_runs
 
@@ -108,3 +110,42 @@ def test_loading_settings_do_not_split_rows(tmp_path):
     text = format_runs_table(read_runs([a, b]), "markdown")
     assert [row[1] for row in _rows(text)] == ["majority class", "DARNN+MRFs"]
     assert "synth Accuracy" in text.splitlines()[0] and "pse Accuracy" in text.splitlines()[0]
+
+
+def _with_stages(folder, alone, two_stage=None):
+    """Add what an MRF model's metrics.json holds of its earlier stages."""
+    metrics = json.loads((folder / "metrics.json").read_text())
+    metrics["without_mrf"] = {"accuracy": alone, "precision": 0.5, "recall": 0.5, "f1": 0.5}
+    if two_stage is not None:
+        metrics["without_e2e"] = {**metrics["without_mrf"], "accuracy": two_stage}
+    (folder / "metrics.json").write_text(json.dumps(metrics))
+    return folder
+
+
+def test_stages_give_rows_of_an_mrf_models_network_and_two_stages(tmp_path):
+    data = "/x/synth/bars.parquet"
+    runs = [
+        _with_stages(_run(tmp_path / "a", "darnn-mrf", data, 0, 0.62), 0.58, 0.61),
+        _with_stages(_run(tmp_path / "b", "darnn-mrf", data, 1, 0.64), 0.56, 0.63),
+        _with_stages(_run(tmp_path / "c", "mmpl-mrf", data, 0, 0.60, e2e_epochs=0), 0.57),
+        _run(tmp_path / "d", "darnn", data, 0, 0.55),
+    ]
+    plain = [row[1] for row in _rows(format_runs_table(read_runs(runs), "markdown"))]
+    assert plain == ["majority class", "DARNN", "MMPL+MRFs", "DARNN+MRFs"]
+    rows = _rows(format_runs_table(read_runs(runs, stages=True), "markdown"))
+    assert [(row[1], row[2]) for row in rows] == [
+        ("majority class", "48.00"),
+        ("DARNN", "55.00"),
+        ("MMPL+MRFs: network alone", "57.00"),  # no end-to-end stage: no two-stage row
+        ("MMPL+MRFs", "60.00"),
+        ("DARNN+MRFs: network alone", "57.00 ± 1.41 (2)"),
+        ("DARNN+MRFs: two stages, no end-to-end", "62.00 ± 1.41 (2)"),
+        ("DARNN+MRFs", "**63.00 ± 1.41 (2)**"),
+    ]
+    result = CliRunner().invoke(app, ["market", "table", "--stages", *map(str, runs)])
+    assert result.exit_code == 0 and "DARNN+MRFs: network alone" in result.output
+    broken = json.loads((runs[0] / "metrics.json").read_text())
+    del broken["without_mrf"]["f1"]
+    (runs[0] / "metrics.json").write_text(json.dumps(broken))
+    with pytest.raises(DataError, match=r"a/metrics\.json: without_mrf lacks 'f1'"):
+        read_runs(runs, stages=True)

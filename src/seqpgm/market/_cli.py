@@ -386,6 +386,13 @@ def table(
         ),
     ],
     format: Annotated[TableFormat, typer.Option(help="Output format.")] = TableFormat.markdown,
+    stages: Annotated[
+        bool,
+        typer.Option(
+            help="MRF models: also rows of their network alone and of the two stages before "
+            "the end-to-end stage, from the same runs."
+        ),
+    ] = False,
 ) -> None:
     """Table 5.2's layout: models × datasets, accuracy / precision / recall / F1 (%).
 
@@ -397,7 +404,7 @@ def table(
     from seqpgm.market.table import format_runs_table, read_runs
     from seqpgm.sweep.market import sweep_run_dirs
 
-    typer.echo(format_runs_table(read_runs(sweep_run_dirs(runs)), format.value))
+    typer.echo(format_runs_table(read_runs(sweep_run_dirs(runs), stages), format.value))
 
 
 @app.command("consistency")

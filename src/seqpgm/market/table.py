@@ -5,7 +5,9 @@ model, and every other setting but the seed and the data), the column by the dat
 ``config.json`` records; never by the name of its directory. Runs that agree on both (seeds)
 are pooled: mean ± sample std (n). The majority-class baseline of each dataset (the training
 days' majority class predicted for every test sample, from ``metrics.json``) gets a row of
-its own. For each dataset and metric the best model row is in bold (ties all bold).
+its own. For each dataset and metric the best model row is in bold (ties all bold). On
+request an MRF model's run also gives rows of its earlier stages (its network alone, the two
+stages before the end-to-end one), read from the same ``metrics.json``.
 """
 
 from __future__ import annotations
@@ -38,6 +40,10 @@ _MODEL_NAMES = {
     "mmpl-mrf": "MMPL+MRFs",
     "darnn-mrf": "DARNN+MRFs",
 }
+_STAGES = {"without_mrf": "network alone", "without_e2e": "two stages, no end-to-end"}
+"""``metrics.json`` entries of an MRF model's earlier stages → the suffix of their rows:
+stage 1's network alone, and the two-stage model before the end-to-end stage."""
+_STAGE_SEPARATOR = ":"  # model names of stage rows: "darnn-mrf:without_mrf"
 _FEATURE_NAMES = {"indicator": "Indicator", "market": "Market"}
 # Not a model's setting: the seed, and what belongs to the dataset (which bars and how they
 # were loaded), which the columns show. The sectors stay (a shuffled or clustered list is a
@@ -83,8 +89,18 @@ def _settings(config: dict[str, Any]) -> tuple[tuple[str, str], ...]:
     return tuple(out)
 
 
-def read_runs(runs: Sequence[str | os.PathLike[str]]) -> list[RunResult]:
+def read_runs(runs: Sequence[str | os.PathLike[str]], stages: bool = False) -> list[RunResult]:
     """Read the config and test metrics of each run directory.
+
+    Parameters
+    ----------
+    runs : sequence of path-like
+        Run directories written by ``seqpgm market train``.
+    stages : bool
+        Also give, for each MRF model run, results of its earlier stages, from the same run's
+        ``metrics.json``: its network alone (``without_mrf``; model ``"darnn-mrf:without_mrf"``)
+        and, when the end-to-end stage ran, the two-stage model before it (``without_e2e``).
+        Their rows follow the model's own in the table.
 
     Raises
     ------
@@ -114,7 +130,17 @@ def read_runs(runs: Sequence[str | os.PathLike[str]]) -> list[RunResult]:
             ) from None
         if metrics.get("split", "test") != "test":
             raise DataError(f"{run / 'metrics.json'} holds {metrics['split']!r} metrics, not test")
-        out.append(RunResult(run, features, model, _settings(config), source, values, majority))
+        settings = _settings(config)
+        out.append(RunResult(run, features, model, settings, source, values, majority))
+        for stage in _STAGES if stages else ():
+            if not isinstance(metrics.get(stage), dict):
+                continue  # not an MRF model, or no end-to-end stage
+            try:
+                earlier = {k: float(metrics[stage][k]) for k in METRICS}
+            except (KeyError, TypeError, ValueError) as exc:
+                raise DataError(f"{run / 'metrics.json'}: {stage} lacks {exc}") from None
+            name = f"{model}{_STAGE_SEPARATOR}{stage}"
+            out.append(RunResult(run, features, name, settings, source, earlier, majority))
     return out
 
 
@@ -152,9 +178,12 @@ def _cell(values: list[float]) -> _Cell:
 
 def _row_keys(results: list[RunResult]) -> list[tuple[str, str, tuple]]:
     def order(key: tuple[str, str, tuple]) -> tuple:
-        features, model, settings = key
+        features, name, settings = key
+        model, _, stage = name.partition(_STAGE_SEPARATOR)
         rank = _MODEL_ORDER.index(model) if model in _MODEL_ORDER else len(_MODEL_ORDER)
-        return (features != "indicator", features, rank, model, settings)
+        # a model's earlier stages first (network alone, two stages), then the model
+        stage_rank = list(_STAGES).index(stage) if stage else len(_STAGES)
+        return (features != "indicator", features, rank, model, settings, stage_rank)
 
     return sorted({(r.features, r.model, r.settings) for r in results}, key=order)
 
@@ -162,7 +191,8 @@ def _row_keys(results: list[RunResult]) -> list[tuple[str, str, tuple]]:
 def _row_label(key: tuple[str, str, tuple], keys: list[tuple[str, str, tuple]]) -> str:
     """Model name, with the settings that tell it apart from rows of the same model."""
     features, model, settings = key
-    label = _MODEL_NAMES.get(model, model)
+    base, _, stage = model.partition(_STAGE_SEPARATOR)
+    label = _MODEL_NAMES.get(base, base) + (f": {_STAGES[stage]}" if stage else "")
     others = [k[2] for k in keys if k[:2] == (features, model) and k != key]
     if others:
         differ = [
