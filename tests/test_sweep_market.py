@@ -124,8 +124,8 @@ def test_the_mrf_evidence_experiments_read_and_the_control_shuffles_the_same_mar
     main = plan_market_sweep(ROOT / "experiments" / "market_mrf_evidence.toml", tmp_path / "m")
     control = plan_market_sweep(ROOT / "experiments" / "market_mrf_shuffled.toml", tmp_path / "c")
     assert {r.arguments["config"]["model"] for r in main.runs} == {"darnn-mrf", "mmpl-mrf"}
-    assert {r.arguments["config"]["model"] for r in control.runs} == {"mmpl-mrf"}
-    assert len(main.runs) == 6 and len(control.runs) == 3
+    assert {r.arguments["config"]["model"] for r in control.runs} == {"darnn-mrf", "mmpl-mrf"}
+    assert len(main.runs) == 6 and len(control.runs) == 6
     planted = main.runs[0].arguments["synthetic"]
     shuffled = control.runs[0].arguments["synthetic"]
     assert shuffled == {**planted, "shuffle_sectors": 0}
