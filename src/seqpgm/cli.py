@@ -76,12 +76,12 @@ def demo(
     typer.echo("== RL: a short Skill-Action run on InvertedPendulum-v5 (thesis Algorithm 1) ==")
     _rl_demo(out / "rl-sa")
     typer.echo(
-        "== Market: DARNN, MMPL and DARNN+MRFs on a synthetic lead-lag market, table 5.2's "
-        "layout and fig. 5.3 (thesis §5.2-5.4) =="
+        "== Market: DARNN and DARNN+MRFs on a synthetic lead-lag market, table 5.2's layout "
+        "and fig. 5.3 (thesis §5.2-5.4) =="
     )
     from seqpgm.market._cli import run_market_demo
 
-    run_market_demo(out / "market", epochs=1 if quick else 2, quick=quick)
+    run_market_demo(out / "market", epochs=1 if quick else 3, quick=quick)
     typer.echo(f"demo outputs are in {out}")
 
 

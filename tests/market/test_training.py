@@ -222,12 +222,11 @@ def test_demo_runs(tmp_path, capsys):
     ]
     assert rows == [
         ["", "majority class"],
-        ["Market", "DARNN"],
-        ["Market", "MMPL"],
+        ["Market", "DARNN+MRFs: network alone"],
+        ["Market", "DARNN+MRFs: two stages, no end-to-end"],
         ["Market", "DARNN+MRFs"],
     ]
-    for model in ("darnn", "mmpl", "darnn-mrf"):
-        assert (tmp_path / model / "metrics.json").is_file()
+    assert (tmp_path / "darnn-mrf" / "metrics.json").is_file()
     assert (tmp_path / "consistency.png").is_file()
 
 

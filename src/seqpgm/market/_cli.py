@@ -467,28 +467,33 @@ def sweep_command(
     run_sweep(config, out, plan_market_sweep, backend.value, workers, address, echo=typer.echo)
 
 
-DEMO_MODELS = ("darnn", "mmpl", "darnn-mrf")
-"""The demo's runs: the baseline, the multi-task MMPL, and the baseline with the sector MRF."""
+DEMO_MODELS = ("darnn-mrf",)
+"""The demo's run: DARNN with the sector MRF, whose ``metrics.json`` also holds DARNN alone and
+the two stages before the end-to-end one (``market table --stages``)."""
 
 
-def run_market_demo(out: Path, epochs: int = 2, quick: bool = False) -> str:
-    """Table 5.2's chain on a small synthetic lead-lag market, printed as the table.
+def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
+    """Table 5.2's chain on the default synthetic lead-lag market, printed as the table.
 
-    Synthesises the market, trains DARNN, MMPL and DARNN+MRFs on it, prints ``seqpgm market
-    table`` of the three runs and draws fig. 5.3 (``market consistency``) for one sector.
-    Writes ``out/data`` (the market), ``out/MODEL`` (one run directory each) and
-    ``out/consistency.png``, replacing earlier demo outputs; about a minute and a half on two
-    cores, a few seconds with ``quick``.
+    Synthesises the market (``seqpgm market synth`` defaults: 4 sectors × 6 stocks × 20 days),
+    trains DARNN+MRFs on it (stage 1, the sector MRF, one end-to-end epoch), prints ``seqpgm
+    market table --stages`` of the run (DARNN alone, the two stages, the final model) and
+    draws fig. 5.3 (``market consistency``) for one sector. Writes ``out/data`` (the market),
+    ``out/darnn-mrf`` (the run directory) and ``out/consistency.png``, replacing earlier demo
+    outputs. DARNN leaves its initial plateau (≈ 50 % accuracy) in its third epoch on this
+    market, so fewer epochs show an MRF on logits without signal; with 3 epochs the demo
+    printed DARNN 57.99 % → DARNN+MRFs 60.71 % in 4 min 26 s on one idle core. ``quick``
+    trains on a market of 3 days of 3 stocks in one sector instead (for tests: seconds,
+    nothing learned).
 
     Parameters
     ----------
     out : Path
         The demo's directory.
     epochs : int
-        Training epochs of each run.
+        Training epochs of stage 1.
     quick : bool
-        A market of 3 days of 3 stocks in one sector (for tests) instead of 8 days of 2 sectors
-        × 4 stocks.
+        The tiny market instead of the default one.
 
     Returns
     -------
@@ -507,18 +512,20 @@ def run_market_demo(out: Path, epochs: int = 2, quick: bool = False) -> str:
 
     size = {"n_sectors": 1, "stocks_per_sector": 3, "days": 3}
     if not quick:
-        size = {"n_sectors": 2, "stocks_per_sector": 4, "days": 8}
+        size = {"n_sectors": 4, "stocks_per_sector": 6, "days": 20}
     data = out / "data"
     write_synthetic(data, overwrite=True, seed=0, **size)
     typer.echo(
         f"synthetic market: {size['n_sectors']} sector(s) × {size['stocks_per_sector']} stocks × "
         f"{size['days']} days of minute bars in {data}"
     )
-    shutil.rmtree(out / "run", ignore_errors=True)  # the single run of earlier demos
+    for earlier in ("run", "darnn", "mmpl"):  # the runs of earlier demos
+        shutil.rmtree(out / earlier, ignore_errors=True)
     runs = []
     threads = torch.get_num_threads()
-    # batches of 256 small sequences: a second thread adds nothing and, on a busy machine,
-    # makes each step wait for a core (measured 8x slower with 2 threads beside 2 busy cores)
+    # batches of 256 small sequences: a second thread adds a third on an idle machine (DARNN
+    # 1,466 → 1,938 samples/s) but, on a busy one, makes each step wait for a core (measured
+    # 8x slower with 2 threads beside 2 busy cores)
     torch.set_num_threads(1)
     try:
         for model in DEMO_MODELS:
@@ -537,8 +544,9 @@ def run_market_demo(out: Path, epochs: int = 2, quick: bool = False) -> str:
             runs.append(run)
     finally:
         torch.set_num_threads(threads)
-    table = format_runs_table(read_runs(runs))
-    typer.echo(f"-- table 5.2's layout (seqpgm market table {' '.join(map(str, runs))}) --")
+    table = format_runs_table(read_runs(runs, stages=True))
+    names = " ".join(map(str, runs))
+    typer.echo(f"-- table 5.2's layout (seqpgm market table --stages {names}) --")
     typer.echo(table)
     typer.echo("-- fig. 5.3 for sector S0 (seqpgm market consistency) --")
     typer.echo(consistency_figure(out / "darnn-mrf", "S0", out / "consistency.png"))
