@@ -189,6 +189,52 @@ def test_the_stage_lowers_the_objective_and_trains_the_network(market):
     for old, new in zip(start, model.parameters(), strict=True):
         assert not torch.equal(old, new.detach())
     assert np.any(result.unary_map.weights != 0.0)
+    assert result.epoch_kept == 6  # no validation: the last epoch is the model
+
+
+def _linear_case(market):
+    """The training days' windows, their cliques, and a linear network on them."""
+    dataset = make_dataset(load_bars(market / "bars.parquet"), "market", lag=10,
+                           test_fraction=0.2, val_fraction=0.1)  # fmt: skip
+    names, weights = sector_assignment(read_sectors(market / "sectors.csv"), dataset.symbols)
+    codes = np.array([sorted(set(names)).index(n) for n in names])
+    panel = make_panel(dataset, "train")
+    samples = panel.sample[panel.mask]
+    x, _ = _Windows(dataset, dataset.label3).batch(torch.from_numpy(samples))
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(x.shape[1] * x.shape[2], 3))
+    return dataset, codes, weights, panel, samples, x, model
+
+
+def test_the_logged_hinge_is_the_training_days_mean_hinge_of_the_map_as_evaluated(market):
+    """With a zero step size nothing moves, so the epoch's logged mean hinge must equal the
+    mean hinge of the start map applied as ``UnaryMap`` applies it (intercept added) over
+    every training step: a sign of the intercept or a lost step in the mean shows here."""
+    dataset, codes, weights, panel, samples, x, model = _linear_case(market)
+    start = UnaryMap(np.array([0.4, -0.3, 0.2]), 0.7)
+    with torch.no_grad():
+        d = start(model(x).double().numpy())
+    cliques = sector_batch(panel.mask, codes, weights)
+    expected = structured_hinge(torch.from_numpy(d), dataset.binary[samples], cliques.batch,
+                                ENVELOPE)  # fmt: skip
+    settings = {"lr": 0.0, "C": 1000.0, "grad_clip": 5.0, "batch_size": 64, "seed": 0}
+    result = end_to_end(model, start, ENVELOPE, dataset, codes, weights, epochs=1, **settings,
+                        echo=lambda line: None)  # fmt: skip
+    assert result.history[0]["hinge"] == pytest.approx(float(expected.mean()), rel=1e-9)
+    assert result.unary_map.intercept == 0.7
+
+
+def test_the_map_penalty_pulls_the_map_towards_zero(market):
+    """Eq. 4.34's ‖v‖² / (2C), with C small, outweighs the hinge: every weight of the map and
+    its intercept shrink (a penalty subtracted, or the intercept's square subtracted, grows
+    them)."""
+    dataset, codes, weights, _, _, _, model = _linear_case(market)
+    start = UnaryMap(np.array([2.0, -2.0, 1.5]), -1.5)
+    settings = {"lr": 1e-2, "C": 1e-3, "grad_clip": 1e9, "batch_size": 256, "seed": 0}
+    result = end_to_end(model, start, ENVELOPE, dataset, codes, weights, epochs=1, **settings,
+                        echo=lambda line: None)  # fmt: skip
+    assert np.all(np.abs(result.unary_map.weights) < np.abs(start.weights) - 0.05)
+    assert abs(result.unary_map.intercept) < abs(start.intercept) - 0.05
 
 
 def _selection_case(market, scores):
