@@ -158,14 +158,8 @@ def test_the_stage_reports_with_and_without_it(e2e_run, market, tmp_path):
 def test_the_stage_lowers_the_objective_and_trains_the_network(market):
     """From a linear network and a zero map, the training days' mean hinge falls, and every
     weight of the network moves: the sub-gradient reaches it through the logits."""
-    dataset = make_dataset(load_bars(market / "bars.parquet"), "market", lag=10,
-                           test_fraction=0.2, val_fraction=0.1)  # fmt: skip
-    names, weights = sector_assignment(read_sectors(market / "sectors.csv"), dataset.symbols)
-    codes = np.array([sorted(set(names)).index(n) for n in names])
-    panel = make_panel(dataset, "train")
-    samples = panel.sample[panel.mask]
+    dataset, codes, weights, panel, samples, x, model = _linear_case(market)
     cliques = sector_batch(panel.mask, codes, weights)
-    x, _ = _Windows(dataset, dataset.label3).batch(torch.from_numpy(samples))
     envelope = LowerLinearEnvelope([-1.0, 0.0, 1.0], [0.0, -0.3, -1.0])
 
     def objective(model, unary_map):
@@ -175,8 +169,6 @@ def test_the_stage_lowers_the_objective_and_trains_the_network(market):
                                  envelope)  # fmt: skip
         return float(hinge.mean())
 
-    torch.manual_seed(0)
-    model = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(x.shape[1] * x.shape[2], 3))
     start = [p.detach().clone() for p in model.parameters()]
     zero = UnaryMap(np.zeros(3), 0.0)
     before = objective(model, zero)
