@@ -510,14 +510,14 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     from seqpgm.market.training import RUN_FILES, TrainConfig
     from seqpgm.market.training import train as run_training
 
-    size = {"n_sectors": 1, "stocks_per_sector": 3, "days": 3}
-    if not quick:
-        size = {"n_sectors": 4, "stocks_per_sector": 6, "days": 20}
+    size = {"n_sectors": 1, "stocks_per_sector": 3, "days": 3} if quick else {}  # {}: defaults
     data = out / "data"
-    write_synthetic(data, overwrite=True, seed=0, **size)
+    market = write_synthetic(data, overwrite=True, seed=0, **size)
+    sectors = market.sectors["sector"]
+    days = market.bars["timestamp"].dt.normalize().nunique()
     typer.echo(
-        f"synthetic market: {size['n_sectors']} sector(s) × {size['stocks_per_sector']} stocks × "
-        f"{size['days']} days of minute bars in {data}"
+        f"synthetic market: {sectors.nunique()} sector(s), {len(sectors)} stocks, {days} days of "
+        f"minute bars in {data}"
     )
     for earlier in ("run", "darnn", "mmpl"):  # the runs of earlier demos
         shutil.rmtree(out / earlier, ignore_errors=True)

@@ -112,6 +112,13 @@ def _check_count(value: int, name: str, low: int, high: int | None = None) -> No
         raise InputError(f"{name} must be at most {high}, got {value!r}")
 
 
+def _within_sector_shares(
+    values: NDArray[np.float64], sector_of: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """``values`` divided by their sector's sum: index weights that sum to 1 in each sector."""
+    return values / np.bincount(sector_of, values)[sector_of]
+
+
 def _timestamps(days: int, bars_per_day: int, start: str) -> NDArray[np.datetime64]:
     """Bar end times: CSI sessions 09:31-11:30 and 13:01-15:00 (daily bars: the date)."""
     dates = pd.bdate_range(start, periods=days)
@@ -203,7 +210,7 @@ def synthesize(
     # Index weights fall with rank (±10 % noise cannot reorder a 0.67 ratio); the top quarter
     # of each sector leads, the others follow later the lower their weight.
     raw_weight = np.exp(-0.4 * rank) * rng.uniform(0.9, 1.1, n_stocks)
-    weight = raw_weight / np.bincount(sector_of, raw_weight)[sector_of]
+    weight = _within_sector_shares(raw_weight, sector_of)
     n_leaders = max(1, stocks_per_sector // 4)
     n_laggards = max(1, stocks_per_sector - n_leaders)
     delay = np.where(rank < n_leaders, 0, 1 + ((rank - n_leaders) * max_delay) // n_laggards)
@@ -273,7 +280,7 @@ def synthesize(
     if shuffle_sectors is not None:
         # A generator of its own, so that the bars do not depend on the control's seed.
         listed_sector = np.random.default_rng(shuffle_sectors).permutation(sector_of)
-        listed_weight = weight / np.bincount(listed_sector, weight)[listed_sector]
+        listed_weight = _within_sector_shares(weight, listed_sector)
     sectors = pd.DataFrame(
         {
             "symbol": symbols,

@@ -43,7 +43,6 @@ _MODEL_NAMES = {
 _STAGES = {"without_mrf": "network alone", "without_e2e": "two stages, no end-to-end"}
 """``metrics.json`` entries of an MRF model's earlier stages → the suffix of their rows:
 stage 1's network alone, and the two-stage model before the end-to-end stage."""
-_STAGE_SEPARATOR = ":"  # model names of stage rows: "darnn-mrf:without_mrf"
 _FEATURE_NAMES = {"indicator": "Indicator", "market": "Market"}
 # Not a model's setting: the seed, and what belongs to the dataset (which bars and how they
 # were loaded), which the columns show. The sectors stay (a shuffled or clustered list is a
@@ -63,6 +62,9 @@ class RunResult:
     dataset: str
     metrics: dict[str, float]
     majority: dict[str, float]
+    stage: str | None = None
+    """None for the run's model; a key of ``metrics.json`` (``without_mrf``, ``without_e2e``)
+    for one of an MRF model's earlier stages."""
 
 
 def _read(path: Path) -> dict[str, Any]:
@@ -98,9 +100,9 @@ def read_runs(runs: Sequence[str | os.PathLike[str]], stages: bool = False) -> l
         Run directories written by ``seqpgm market train``.
     stages : bool
         Also give, for each MRF model run, results of its earlier stages, from the same run's
-        ``metrics.json``: its network alone (``without_mrf``; model ``"darnn-mrf:without_mrf"``)
-        and, when the end-to-end stage ran, the two-stage model before it (``without_e2e``).
-        Their rows follow the model's own in the table.
+        ``metrics.json``: its network alone (``stage="without_mrf"``) and, when the
+        end-to-end stage ran, the two-stage model before it (``stage="without_e2e"``). Their
+        rows come before the model's own in the table.
 
     Raises
     ------
@@ -139,8 +141,7 @@ def read_runs(runs: Sequence[str | os.PathLike[str]], stages: bool = False) -> l
                 earlier = {k: float(metrics[stage][k]) for k in METRICS}
             except (KeyError, TypeError, ValueError) as exc:
                 raise DataError(f"{run / 'metrics.json'}: {stage} lacks {exc}") from None
-            name = f"{model}{_STAGE_SEPARATOR}{stage}"
-            out.append(RunResult(run, features, name, settings, source, earlier, majority))
+            out.append(RunResult(run, features, model, settings, source, earlier, majority, stage))
     return out
 
 
@@ -176,24 +177,30 @@ def _cell(values: list[float]) -> _Cell:
     return _Cell(float(array.mean()), std, int(array.size))
 
 
-def _row_keys(results: list[RunResult]) -> list[tuple[str, str, tuple]]:
-    def order(key: tuple[str, str, tuple]) -> tuple:
-        features, name, settings = key
-        model, _, stage = name.partition(_STAGE_SEPARATOR)
+_RowKey = tuple[str, str, str, tuple[tuple[str, str], ...]]
+"""A row: (features, model, stage or "", settings)."""
+
+
+def _row_key(result: RunResult) -> _RowKey:
+    return (result.features, result.model, result.stage or "", result.settings)
+
+
+def _row_keys(results: list[RunResult]) -> list[_RowKey]:
+    def order(key: _RowKey) -> tuple:
+        features, model, stage, settings = key
         rank = _MODEL_ORDER.index(model) if model in _MODEL_ORDER else len(_MODEL_ORDER)
         # a model's earlier stages first (network alone, two stages), then the model
         stage_rank = list(_STAGES).index(stage) if stage else len(_STAGES)
         return (features != "indicator", features, rank, model, settings, stage_rank)
 
-    return sorted({(r.features, r.model, r.settings) for r in results}, key=order)
+    return sorted({_row_key(r) for r in results}, key=order)
 
 
-def _row_label(key: tuple[str, str, tuple], keys: list[tuple[str, str, tuple]]) -> str:
+def _row_label(key: _RowKey, keys: list[_RowKey]) -> str:
     """Model name, with the settings that tell it apart from rows of the same model."""
-    features, model, settings = key
-    base, _, stage = model.partition(_STAGE_SEPARATOR)
-    label = _MODEL_NAMES.get(base, base) + (f": {_STAGES[stage]}" if stage else "")
-    others = [k[2] for k in keys if k[:2] == (features, model) and k != key]
+    _, model, stage, settings = key
+    label = _MODEL_NAMES.get(model, model) + (f": {_STAGES[stage]}" if stage else "")
+    others = [k[3] for k in keys if k[:3] == key[:3] and k != key]
     if others:
         differ = [
             f"{name}={json.loads(value)}"
@@ -218,9 +225,7 @@ def _grid(results: list[RunResult]) -> tuple[list[str], list[tuple[str, str]], d
             majority = sorted({r.majority[metric] for r in mine})
             cells[0, d, metric] = _cell(majority)
             for i, key in enumerate(keys, start=1):
-                chosen = [
-                    r.metrics[metric] for r in mine if (r.features, r.model, r.settings) == key
-                ]
+                chosen = [r.metrics[metric] for r in mine if _row_key(r) == key]
                 if chosen:
                     cells[i, d, metric] = _cell(chosen)
     bold = {}

@@ -71,11 +71,13 @@ _TABLES = ("grid", "datasets", "train")
 _GRID_REQUIRED = ("models", "features", "seeds", "epochs")
 _GRID_OPTIONAL = ("threads",)
 _RESULT_COLUMNS = ("epochs", "accuracy_%", "f1_%")
-_SYNTHETIC_OPTIONS = {"sectors": 1, "stocks_per_sector": 1, "days": 2, "seed": 0}
+_SYNTHETIC_OPTIONS = {
+    "sectors": 1, "stocks_per_sector": 1, "days": 2, "seed": 0, "shuffle_sectors": 0,
+}  # fmt: skip
 """The options of ``seqpgm market synth`` a synthetic dataset takes, with their least values."""
-_SHUFFLE_OPTION = "shuffle_sectors"
-"""The optional one: the control of ``market synth --shuffle-sectors`` (absent: planted sectors)."""
 _SYNTHETIC_DEFAULTS = {"sectors": 4, "stocks_per_sector": 6, "days": 20, "seed": 0}
+"""Those a dataset that leaves them out gets; ``shuffle_sectors`` has none (absent: the planted
+sectors), so that the spec of a market without it stays what it was."""
 _DATA_KEYS = ("bars", "sectors", "n_sectors", "tz", "adjust", "policy")
 _SPEC_FILE = "spec.json"  # written last: a market with it is complete
 _LOCK_WAIT_S = 600.0  # writing the largest synthetic market the thesis needs takes seconds
@@ -304,13 +306,10 @@ def _synthetic_dataset(spec: dict[str, Any], directory: Path, where: str) -> dic
     options = spec["synthetic"]
     if not isinstance(options, dict):
         raise ConfigError(f"{where}: synthetic must be a table of options, got {options!r}")
-    known = [*_SYNTHETIC_OPTIONS, _SHUFFLE_OPTION]
-    check_known_keys(options, known, f"{where}: synthetic", what="option")
+    check_known_keys(options, _SYNTHETIC_OPTIONS, f"{where}: synthetic", what="option")
     options = {**_SYNTHETIC_DEFAULTS, **options}
-    for key, least in _SYNTHETIC_OPTIONS.items():
-        _positive_int(options[key], f"{where}: synthetic.{key}", least)
-    if _SHUFFLE_OPTION in options:
-        _positive_int(options[_SHUFFLE_OPTION], f"{where}: synthetic.{_SHUFFLE_OPTION}", 0)
+    for key, value in options.items():
+        _positive_int(value, f"{where}: synthetic.{key}", _SYNTHETIC_OPTIONS[key])
     existing = directory / _SPEC_FILE
     if existing.is_file():
         try:
@@ -493,7 +492,7 @@ def _ensure_synthetic(
             stocks_per_sector=options["stocks_per_sector"],
             days=options["days"],
             seed=options["seed"],
-            shuffle_sectors=options.get(_SHUFFLE_OPTION),
+            shuffle_sectors=options.get("shuffle_sectors"),
         )
         write_json(spec, options)
         size = math.prod(options[key] for key in ("sectors", "stocks_per_sector"))
