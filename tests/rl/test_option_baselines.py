@@ -19,6 +19,7 @@ from seqpgm.rl.algos import (
     OptionCriticConfig,
     PPOCConfig,
 )
+from seqpgm.rl.algos.base import read_checkpoint
 from seqpgm.rl.losses import gae, normalize_advantages
 from seqpgm.rl.nets import gaussian_log_prob
 from seqpgm.rl.option_losses import two_stream_gae
@@ -372,7 +373,11 @@ def test_ahp_bootstraps_from_u_of_the_option_just_used():
 
 # -- the losses against references --------------------------------------------------------------
 def _captured_batches(agent, length=24):
-    """Collect a rollout and run its update, keeping what the update handed each epochs loop."""
+    """Collect a rollout and run its update, keeping what the update handed each epochs loop.
+
+    The update runs through autograd here, so that the captured loss functions return the loss
+    itself (tests/rl/test_option_gradients.py checks the hand-written path against them)."""
+    agent.analytic_gradients = False
     store = _rollout(agent, length)
     calls = []
     original = agent._train_epochs
@@ -572,7 +577,7 @@ def test_option_critic_update_matches_its_reference():
     )
     captured = []
     agent._clip_and_step = captured.append  # keep the loss, take no step
-    agent._update_once(store)
+    agent._update_once(store, agent._minibatch_loss)  # the autograd step
     (loss,) = captured
     torch.testing.assert_close(loss, expected)
     params = list(agent.net.parameters())
@@ -599,6 +604,7 @@ def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
         agent.target_net.value_head.bias.copy_(torch.tensor([1.0, 2.0, 3.0, 4.0]))
         agent.target_net.beta_weight.zero_()
         agent.target_net.beta_bias.fill_(0.0)  # β = 0.5
+    agent._target_sampler = None  # its numpy copy is made at a sync: edited by hand here
     obs = torch.zeros(1, agent.obs_dim)
     for option in range(K):
         agent.options.previous[0] = option
@@ -615,6 +621,42 @@ def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
     agent.learn(4, reset_num_timesteps=False)
     for name, value in agent.net.state_dict().items():
         assert torch.equal(agent.target_net.state_dict()[name], value), name
+
+
+def _target_u(agent, obs):
+    """U(s, o) of the torch target network, o the envs' current options."""
+    with torch.no_grad():
+        out = agent.target_net(obs)
+    option = torch.from_numpy(agent.options.previous)
+    rows = torch.arange(option.numel())
+    beta = out.beta[rows, option]
+    return (1 - beta) * out.values[rows, option] + beta * out.values.max(-1).values
+
+
+def test_option_critic_bootstrap_follows_every_sync_and_a_load(tmp_path):
+    """The bootstrap's numpy copy of the target network is remade at each sync and on load:
+    never a stale target."""
+    agent = _agent(OptionCritic, rollout_length=4, target_sync_steps=8, iteration_rollouts=1)
+    obs = torch.randn(1, agent.obs_dim, generator=torch.Generator().manual_seed(0))
+    agent.learn(4)
+    agent.options.previous[0] = 2
+    before = agent._state_value(obs, np.arange(1))
+    torch.testing.assert_close(before, _target_u(agent, obs))
+    agent.learn(4, reset_num_timesteps=False)  # synced
+    agent.options.previous[0] = 2
+    after = agent._state_value(obs, np.arange(1))
+    torch.testing.assert_close(after, _target_u(agent, obs))
+    assert not torch.equal(after, before)
+    agent.learn(8, reset_num_timesteps=False)  # synced again, then saved
+    agent.save(tmp_path / "oc")
+    other = _agent(OptionCritic, rollout_length=4, target_sync_steps=8, iteration_rollouts=1)
+    other.options.previous[0] = 1
+    other._state_value(obs, np.arange(1))  # its own target's copy, made before the restore
+    other.restore(read_checkpoint(tmp_path / "oc"))
+    other.options.previous[0] = 1
+    torch.testing.assert_close(other._state_value(obs, np.arange(1)), _target_u(other, obs))
+    agent.close()
+    other.close()
 
 
 @pytest.mark.parametrize("cls", BASELINES, ids=IDS)
@@ -655,7 +697,7 @@ def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
     agent = _agent(OptionCritic, rollout_length=4, iteration_rollouts=3)
     calls = []
 
-    def fake_update(batch):
+    def fake_update(batch, step):
         calls.append(batch["reward"].shape[0])
         return torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=torch.float64) * len(calls)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["gae", "normalize_advantages", "ppo_clip_loss"]
+__all__ = ["gae", "normalize_advantages", "ppo_clip_loss", "ppo_clip_loss_and_gradient"]
 
 
 def gae(
@@ -93,3 +93,25 @@ def ppo_clip_loss(
         approx_kl = ((ratio - 1.0) - log_ratio).mean()
         clip_fraction = ((ratio - 1.0).abs() > clip).float().mean()
     return loss, approx_kl, clip_fraction
+
+
+def ppo_clip_loss_and_gradient(
+    log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor, clip: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`ppo_clip_loss` with its gradient written out, for the hand-written update paths:
+    losses, approximate KLs, clip fractions (each per column) and dLoss/d(log_prob).
+
+    Inputs are (B, S): the S policies' streams side by side, one pass for all. The surrogate
+    min(r·A, clip(r)·A) passes r·A to the log-probability where the unclipped term is the
+    smaller or the two are equal (inside the clip range), else nothing.
+    """
+    log_ratio = log_prob - old_log_prob
+    ratio = log_ratio.exp()
+    unclipped = ratio * advantage
+    clipped = ratio.clamp(1.0 - clip, 1.0 + clip) * advantage
+    loss = -torch.minimum(unclipped, clipped).mean(0)
+    excess = ratio - 1.0
+    approx_kl = (excess - log_ratio).mean(0)
+    clip_fraction = (excess.abs() > clip).float().mean(0)  # as ppo_clip_loss
+    grad = torch.where(unclipped <= clipped, unclipped, 0.0).mul_(-1.0 / log_prob.shape[0])
+    return loss, approx_kl, clip_fraction, grad

@@ -12,6 +12,7 @@ values in ``_complete_rollout`` and trains with its own losses.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -21,12 +22,21 @@ from numpy.typing import NDArray
 
 from seqpgm.errors import ConfigError
 from seqpgm.rl.algos._noise import NoiseStream
+from seqpgm.rl.algos._option_gradients import OptionGradientPlan
 from seqpgm.rl.algos.base import OnPolicyConfig
 from seqpgm.rl.algos.options import HierarchicalAlgorithm
 from seqpgm.rl.option_losses import mixture_probabilities
 from seqpgm.rl.option_nets import NumpyOptionOutputs, OptionNet, OptionOutputs, option_sampler
 
-__all__ = ["OPTION_FIELDS", "OptionBaseline", "OptionBaselineConfig"]
+__all__ = ["OPTION_FIELDS", "GradientStep", "OptionBaseline", "OptionBaselineConfig"]
+
+AutogradLoss = Callable[[dict[str, torch.Tensor]], tuple[torch.Tensor, torch.Tensor]]
+"""``loss(minibatch) -> (loss, stats)`` through autograd (each algorithm's reference)."""
+AnalyticLoss = Callable[[OptionGradientPlan, dict[str, torch.Tensor]], torch.Tensor]
+"""``loss(plan, minibatch) -> stats``: the same loss, writing its gradient through ``plan``."""
+GradientStep = Callable[[dict[str, torch.Tensor]], tuple[torch.Tensor | None, torch.Tensor]]
+"""What ``_gradient_step`` returns: a loss to back-propagate and the statistics, or None and
+the statistics where the gradient is already written."""
 
 OPTION_FIELDS = {
     "obs": "obs",
@@ -69,6 +79,9 @@ class OptionBaseline(HierarchicalAlgorithm):
     def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
         super().__init__(env, seed, num_envs, **hparams)
         self._rows = np.arange(num_envs)
+        # the update writes its gradient by hand (``_option_gradients``); False: through
+        # autograd on each algorithm's ``_minibatch_loss``, the reference the tests compare with
+        self.analytic_gradients = True
 
     # -- hooks of the algorithms ----------------------------------------------------------------
     def _num_options(self) -> int:
@@ -170,6 +183,21 @@ class OptionBaseline(HierarchicalAlgorithm):
         return ended / steps if steps else float("nan")
 
     # -- shared pieces of the losses ------------------------------------------------------------
+    def _gradient_step(
+        self, autograd_loss: AutogradLoss, analytic_loss: AnalyticLoss
+    ) -> GradientStep:
+        """The per-minibatch loss for ``_train_epochs``: the hand-written path where
+        ``analytic_gradients`` is set (it returns no loss: the gradient is written), else
+        ``autograd_loss``. The plan is made once per update."""
+        if not self.analytic_gradients:
+            return autograd_loss
+        plan = OptionGradientPlan(self.net)
+
+        def step(minibatch: dict[str, torch.Tensor]) -> tuple[None, torch.Tensor]:
+            return None, analytic_loss(plan, minibatch)
+
+        return step
+
     def _mixture(self, out: OptionOutputs, previous: torch.Tensor) -> torch.Tensor:
         """π̂(· | s, o⁻) (eq. 2.6) for rows with previous options ``previous`` (B,)."""
         rows = torch.arange(previous.shape[0])

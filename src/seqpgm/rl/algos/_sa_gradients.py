@@ -21,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from seqpgm.rl.losses import ppo_clip_loss_and_gradient
 from seqpgm.rl.nets import SkillActionNet
 
 __all__ = [
@@ -164,27 +165,6 @@ class GradientPlan:
         self.critic_head = _Layer.of(net.critic_head)
 
 
-def _clip_surrogate(
-    log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantage: torch.Tensor, clip: float
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """PPO-clip losses, approximate KLs, clip fractions (each per column) and dLoss/d(log_prob).
-
-    Inputs are (B, S): the S policies' streams side by side, one pass for all. The surrogate
-    min(r·A, clip(r)·A) passes r·A to the log-probability where the unclipped term is the
-    smaller or the two are equal (inside the clip range), else nothing.
-    """
-    log_ratio = log_prob - old_log_prob
-    ratio = log_ratio.exp()
-    unclipped = ratio * advantage
-    clipped = ratio.clamp(1.0 - clip, 1.0 + clip) * advantage
-    loss = -torch.minimum(unclipped, clipped).mean(0)
-    excess = ratio - 1.0
-    approx_kl = (excess - log_ratio).mean(0)
-    clip_fraction = (excess.abs() > clip).float().mean(0)  # as ppo_clip_loss
-    grad = torch.where(unclipped <= clipped, unclipped, 0.0).mul_(-1.0 / log_prob.shape[0])
-    return loss, approx_kl, clip_fraction, grad
-
-
 @torch.no_grad()
 def loss_and_gradients(
     plan: GradientPlan,
@@ -233,7 +213,7 @@ def loss_and_gradients(
     log_std = std.log()
     action_log_prob = (-(diff * diff) / (2 * var) - log_std - _HALF_LOG_2PI).sum(-1)
     # both PPO-clip surrogates in one pass: column 0 the skill policy, column 1 the actions
-    policy_loss, approx_kl, clip_fraction, d_log_prob = _clip_surrogate(
+    policy_loss, approx_kl, clip_fraction, d_log_prob = ppo_clip_loss_and_gradient(
         torch.stack([skill_log_prob, action_log_prob], 1),
         torch.stack([batch.old_skill_log_prob, batch.old_action_log_prob], 1),
         torch.stack([batch.skill_advantage, batch.action_advantage], 1),

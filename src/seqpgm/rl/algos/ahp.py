@@ -22,7 +22,13 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm.rl.algos._option_baseline import OPTION_FIELDS, OptionBaseline
-from seqpgm.rl.losses import ppo_clip_loss
+from seqpgm.rl.algos._option_gradients import (
+    OptionGradientPlan,
+    at_rows,
+    gaussian_entropy_terms,
+    gaussian_terms,
+)
+from seqpgm.rl.losses import ppo_clip_loss, ppo_clip_loss_and_gradient
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
 from seqpgm.rl.option_losses import ahp_log_prob
 from seqpgm.rl.option_nets import OptionOutputs
@@ -78,7 +84,8 @@ class AHP(OptionBaseline):
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         flat = self._gae_batch(batch, OPTION_FIELDS)
-        stats = self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+        step = self._gradient_step(self._minibatch_loss, self._analytic_loss)
+        stats = self._train_epochs(flat, step, STAT_NAMES)
         return {**stats, "termination_rate": self._termination_rate(batch)}
 
     def _minibatch_loss(
@@ -98,3 +105,46 @@ class AHP(OptionBaseline):
         entropy = gaussian_entropy(std).mean()
         loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
         return loss, torch.stack([policy_loss, value_loss, entropy, kl, clipped]).detach()
+
+    def _analytic_loss(
+        self, plan: OptionGradientPlan, minibatch: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """:meth:`_minibatch_loss`'s terms and statistics, its gradient written through
+        ``plan``."""
+        c = self.config
+        out = plan.forward(minibatch["obs"])
+        prev, option, b = minibatch["prev_option"], minibatch["option"], minibatch["termination"]
+        n = option.numel()
+        rows = plan.rows(n)
+        at_start = prev == self.options.start_token
+        prev_index = prev.clamp(max=c.num_options - 1)
+        gaussian = gaussian_terms(out, option, rows, minibatch["action"])
+        option_log_probs = out.option_logits.log_softmax(-1)
+        beta = out.beta[rows, prev_index]
+        joint = ahp_log_prob(beta, option_log_probs, option, b, at_start, gaussian.log_prob)
+        policy_loss, kl, clipped, d_joint = ppo_clip_loss_and_gradient(
+            joint, minibatch["old_log_prob"], minibatch["advantage"], c.clip_range
+        )
+        entropy, d_std = gaussian_entropy_terms(out, gaussian, option, d_joint, c.entropy_coef)
+        # d joint / d logit_j = b·([j = o] − p_j)
+        d_chosen = d_joint * b
+        d_logits = option_log_probs.exp() * -d_chosen[:, None]
+        d_logits[rows, option] += d_chosen
+        # d log p(b) / dβ = b/β − (1 − b)/(1 − β); the clamps at `tiny` pass none; 0 at a start
+        tiny = torch.finfo(beta.dtype).tiny
+        d_log_b = torch.where(beta >= tiny, b / beta, 0.0) - torch.where(
+            1 - beta >= tiny, (1 - b) / (1 - beta), 0.0
+        )
+        d_beta = torch.where(at_start, 0.0, d_joint * d_log_b)
+        error = out.values[rows, prev] - minibatch["return"]
+        value_loss = error.pow(2).mean()
+        plan.backward(
+            out,
+            option=option,
+            d_mean=d_joint[:, None] * gaussian.d_mean,
+            d_std=d_std,
+            d_beta=at_rows(out.beta, rows, prev_index, d_beta),
+            d_logits=d_logits,
+            d_values=at_rows(out.values, rows, prev, (2.0 * c.value_coef / n) * error),
+        )
+        return torch.stack([policy_loss, value_loss, entropy, kl, clipped])

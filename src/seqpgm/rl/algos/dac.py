@@ -22,10 +22,16 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm.rl.algos._option_baseline import OptionBaseline, OptionBaselineConfig
+from seqpgm.rl.algos._option_gradients import (
+    OptionGradientPlan,
+    at_rows,
+    gaussian_entropy_terms,
+    gaussian_terms,
+)
 from seqpgm.rl.algos.base import OnPolicyConfig
-from seqpgm.rl.losses import normalize_advantages, ppo_clip_loss
+from seqpgm.rl.losses import normalize_advantages, ppo_clip_loss, ppo_clip_loss_and_gradient
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
-from seqpgm.rl.option_losses import two_stream_gae
+from seqpgm.rl.option_losses import mixture_probabilities, two_stream_gae
 
 __all__ = ["DAC", "DACConfig"]
 
@@ -107,7 +113,10 @@ class DAC(OptionBaseline):
                 "return": low_ret.reshape(size),
             },
         }
-        losses = {"high": (self._high_loss, HIGH_STATS), "low": (self._low_loss, LOW_STATS)}
+        losses = {
+            "high": (self._gradient_step(self._high_loss, self._analytic_high_loss), HIGH_STATS),
+            "low": (self._gradient_step(self._low_loss, self._analytic_low_loss), LOW_STATS),
+        }
         stats: dict[str, float] = {}
         order = torch.randperm(2, generator=self.generator).tolist()
         for index in order:
@@ -149,3 +158,72 @@ class DAC(OptionBaseline):
         entropy = gaussian_entropy(std).mean()
         loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
         return loss, torch.stack([policy_loss, value_loss, entropy, kl, clipped]).detach()
+
+    def _analytic_high_loss(
+        self, plan: OptionGradientPlan, minibatch: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """:meth:`_high_loss`'s terms and statistics, its gradient written through ``plan``."""
+        c = self.config
+        out = plan.forward(minibatch["obs"])
+        option, prev = minibatch["option"], minibatch["prev_option"]
+        n = option.numel()
+        rows = plan.rows(n)
+        at_start = prev == self.options.start_token
+        prev_index = prev.clamp(max=c.num_options - 1)
+        probs = out.option_logits.softmax(-1)
+        beta = out.beta[rows, prev_index]
+        mixture = mixture_probabilities(beta, probs, prev, at_start)
+        log_mixture = mixture.clamp(min=TINY).log()
+        chosen = mixture[rows, option]
+        policy_loss, kl, _, d_log_prob = ppo_clip_loss_and_gradient(
+            log_mixture[rows, option],
+            minibatch["old_log_prob"],
+            minibatch["advantage"],
+            c.clip_range,
+        )
+        entropy = -(mixture * log_mixture).sum(-1).mean()
+        # dLoss/dπ̂: the log at the chosen option, and −c·H with dH/dπ̂_j = −(log π̂_j + 1);
+        # where the clamp at TINY held, the log passes no gradient
+        kept = mixture >= TINY
+        d_mixture = (c.option_entropy_coef / n) * (log_mixture + kept)
+        d_mixture[rows, option] += torch.where(kept[rows, option], d_log_prob / chosen, 0.0)
+        old_mixture = minibatch["old_mixture"]
+        error = (old_mixture * out.values).sum(-1) - minibatch["return"]
+        value_loss = error.pow(2).mean()
+        # π̂ = (1 − β')·1[o = o⁻] + β'·π_O with β' = β(s, o⁻), and 1 at an episode's start
+        keep = at_rows(probs, rows, prev_index, (~at_start).to(probs.dtype))
+        d_beta = torch.where(at_start, 0.0, (d_mixture * (probs - keep)).sum(-1))
+        d_probs = torch.where(at_start, 1.0, beta)[:, None] * d_mixture
+        d_logits = probs * (d_probs - (probs * d_probs).sum(-1, keepdim=True))
+        plan.backward(
+            out,
+            d_beta=at_rows(out.beta, rows, prev_index, d_beta),
+            d_logits=d_logits,
+            d_values=old_mixture * ((2.0 * c.value_coef / n) * error)[:, None],
+        )
+        return torch.stack([policy_loss, value_loss, entropy, kl])
+
+    def _analytic_low_loss(
+        self, plan: OptionGradientPlan, minibatch: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """:meth:`_low_loss`'s terms and statistics, its gradient written through ``plan``."""
+        c = self.config
+        out = plan.forward(minibatch["obs"])
+        option = minibatch["option"]
+        n = option.numel()
+        rows = plan.rows(n)
+        gaussian = gaussian_terms(out, option, rows, minibatch["action"])
+        policy_loss, kl, clipped, d_log_prob = ppo_clip_loss_and_gradient(
+            gaussian.log_prob, minibatch["old_log_prob"], minibatch["advantage"], c.clip_range
+        )
+        entropy, d_std = gaussian_entropy_terms(out, gaussian, option, d_log_prob, c.entropy_coef)
+        error = out.values[rows, option] - minibatch["return"]
+        value_loss = error.pow(2).mean()
+        plan.backward(
+            out,
+            option=option,
+            d_mean=d_log_prob[:, None] * gaussian.d_mean,
+            d_std=d_std,
+            d_values=at_rows(out.values, rows, option, (2.0 * c.value_coef / n) * error),
+        )
+        return torch.stack([policy_loss, value_loss, entropy, kl, clipped])

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -31,11 +32,18 @@ from numpy.typing import NDArray
 
 from seqpgm.errors import ConfigError
 from seqpgm.rl.algos._noise import NoiseStream
-from seqpgm.rl.algos._option_baseline import OptionBaseline, OptionBaselineConfig
+from seqpgm.rl.algos._option_baseline import GradientStep, OptionBaseline, OptionBaselineConfig
+from seqpgm.rl.algos._option_gradients import (
+    OptionGradientPlan,
+    at_rows,
+    gaussian_entropy_terms,
+    gaussian_terms,
+    termination_terms,
+)
 from seqpgm.rl.algos.base import OnPolicyConfig, RolloutLogger
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
 from seqpgm.rl.option_losses import discounted_returns, termination_loss
-from seqpgm.rl.option_nets import NumpyOptionOutputs, OptionOutputs
+from seqpgm.rl.option_nets import NumpyOptionOutputs, OptionOutputs, option_sampler
 
 __all__ = ["OptionCritic", "OptionCriticConfig"]
 
@@ -75,6 +83,7 @@ class OptionCritic(OptionBaseline):
         super().__init__(env, seed, num_envs, **hparams)
         self.target_net = copy.deepcopy(self.net).requires_grad_(False)
         self._target_syncs = 0  # vector steps // target_sync_steps at the last sync
+        self._target_sampler: Callable[[NDArray[np.float32]], NumpyOptionOutputs] | None = None
 
     # -- acting ---------------------------------------------------------------------------------
     def _noise_streams(self) -> dict[str, NoiseStream]:
@@ -98,12 +107,15 @@ class OptionCritic(OptionBaseline):
         return torch.where(explore, uniform, greedy)
 
     def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
-        # U(s, o) of the target network, o the envs' current options
-        out = self.target_net(obs)
-        option = torch.from_numpy(self.options.previous[env_index])  # never the start token
-        rows = torch.arange(option.numel())
-        beta = out.beta[rows, option]
-        return (1 - beta) * out.values[rows, option] + beta * out.values.max(-1).values
+        # U(s, o) of the target network, o the envs' current options, in numpy: it is asked
+        # for after every 5-step rollout, where a torch pass costs more than the arithmetic
+        if self._target_sampler is None:  # made once per target sync
+            self._target_sampler = option_sampler(self.target_net)
+        out = self._target_sampler(obs.numpy())
+        option = self.options.previous[env_index]  # never the start token
+        rows = np.arange(option.size)
+        beta, q = out.beta[rows, option], out.values
+        return torch.from_numpy((1 - beta) * q[rows, option] + beta * q.max(-1))
 
     # -- learning -------------------------------------------------------------------------------
     def _iterate(self, remaining: int, logger: RolloutLogger | None) -> dict[str, float]:
@@ -113,12 +125,13 @@ class OptionCritic(OptionBaseline):
         sums = torch.zeros(len(STAT_NAMES), dtype=torch.float64)
         collecting = 0.0
         done = count = ended = continuing = 0
+        step = self._gradient_step(self._minibatch_loss, self._analytic_loss)
         while done < total:
             length = min(c.rollout_length, total - done)
             before = time.perf_counter()
             batch = self._collect(length, logger)
             collecting += time.perf_counter() - before
-            sums += self._update_once(batch)
+            sums += self._update_once(batch, step)
             ends, steps = self._termination_counts(batch)
             ended, continuing = ended + ends, continuing + steps
             done, count = done + length, count + 1
@@ -134,36 +147,90 @@ class OptionCritic(OptionBaseline):
         )
         return stats
 
-    def _update_once(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def _update_once(self, batch: dict[str, torch.Tensor], step: GradientStep) -> torch.Tensor:
         """One A2C step on a 5-step rollout, then the target sync when it is due."""
         c = self.config
         returns = discounted_returns(batch["reward"], batch["done"], batch["last_value"], c.gamma)
         size = returns.numel()
-        out = self.net(batch["obs"].reshape(size, -1))
-        option = batch["option"].reshape(size)
-        prev = batch["prev_option"].reshape(size)
-        rows = torch.arange(size)
-        q = out.values
-        q_option = q[rows, option]
-        std = out.std[option]
-        log_prob = gaussian_log_prob(batch["action"].reshape(size, -1), out.mean[rows, option], std)
-        target = returns.reshape(size)
-        entropy = gaussian_entropy(std).mean()
-        policy_loss = -(log_prob * (target - q_option).detach()).mean()
-        at_start = prev == self.options.start_token
-        prev_index = prev.clamp(max=c.num_options - 1)
-        greedy_value = (1 - c.epsilon) * q.max(-1).values + c.epsilon * q.mean(-1)
-        term_advantage = q[rows, prev_index] - greedy_value + c.termination_reg
-        term_loss = termination_loss(out.beta[rows, prev_index], term_advantage, at_start)
-        value_loss = (q_option - target).pow(2).mean()
-        loss = policy_loss - c.entropy_coef * entropy + term_loss + c.value_coef * value_loss
-        self._clip_and_step(loss)
+        minibatch = {
+            "obs": batch["obs"].reshape(size, -1),
+            "option": batch["option"].reshape(size),
+            "prev_option": batch["prev_option"].reshape(size),
+            "action": batch["action"].reshape(size, -1),
+            "return": returns.reshape(size),
+        }
+        loss, stats = step(minibatch)
+        if loss is None:
+            self._clip_and_step_gradients()
+        else:
+            self._clip_and_step(loss)
         syncs = self.num_timesteps // self.num_envs // c.target_sync_steps
         if syncs > self._target_syncs:
             self.target_net.load_state_dict(self.net.state_dict())
             self._target_syncs = syncs
-        stats = torch.stack([policy_loss, term_loss, value_loss, entropy])
-        return stats.detach().double()
+            self._target_sampler = None
+        return stats.double()
+
+    def _minibatch_loss(
+        self, minibatch: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The A2C loss of one rollout (flattened to rows) through autograd, and its
+        statistics."""
+        c = self.config
+        out = self.net(minibatch["obs"])
+        option, prev, target = minibatch["option"], minibatch["prev_option"], minibatch["return"]
+        rows = torch.arange(option.numel())
+        q = out.values
+        q_option = q[rows, option]
+        std = out.std[option]
+        log_prob = gaussian_log_prob(minibatch["action"], out.mean[rows, option], std)
+        entropy = gaussian_entropy(std).mean()
+        policy_loss = -(log_prob * (target - q_option).detach()).mean()
+        at_start = prev == self.options.start_token
+        prev_index = prev.clamp(max=c.num_options - 1)
+        term_advantage = q[rows, prev_index] - self._greedy_value(q) + c.termination_reg
+        term_loss = termination_loss(out.beta[rows, prev_index], term_advantage, at_start)
+        value_loss = (q_option - target).pow(2).mean()
+        loss = policy_loss - c.entropy_coef * entropy + term_loss + c.value_coef * value_loss
+        return loss, torch.stack([policy_loss, term_loss, value_loss, entropy]).detach()
+
+    def _analytic_loss(
+        self, plan: OptionGradientPlan, minibatch: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """:meth:`_minibatch_loss`'s terms and statistics, its gradient written through
+        ``plan``."""
+        c = self.config
+        out = plan.forward(minibatch["obs"])
+        option, prev, target = minibatch["option"], minibatch["prev_option"], minibatch["return"]
+        n = option.numel()
+        rows = plan.rows(n)
+        q = out.values
+        q_option = q[rows, option]
+        gaussian = gaussian_terms(out, option, rows, minibatch["action"])
+        advantage = target - q_option  # held fixed
+        policy_loss = -(gaussian.log_prob * advantage).mean()
+        d_log_prob = advantage / -n
+        entropy, d_std = gaussian_entropy_terms(out, gaussian, option, d_log_prob, c.entropy_coef)
+        at_start = prev == self.options.start_token
+        prev_index = prev.clamp(max=c.num_options - 1)
+        term_advantage = q[rows, prev_index] - self._greedy_value(q) + c.termination_reg
+        term_loss, d_beta = termination_terms(out, rows, prev_index, term_advantage, at_start)
+        error = q_option - target
+        value_loss = error.pow(2).mean()
+        plan.backward(
+            out,
+            option=option,
+            d_mean=d_log_prob[:, None] * gaussian.d_mean,
+            d_std=d_std,
+            d_beta=d_beta,
+            d_values=at_rows(q, rows, option, (2.0 * c.value_coef / n) * error),
+        )
+        return torch.stack([policy_loss, term_loss, value_loss, entropy])
+
+    def _greedy_value(self, q: torch.Tensor) -> torch.Tensor:
+        """V(s) of the ε-greedy choice over Q_O: (1 − ε) max_o Q_O + ε mean_o Q_O."""
+        eps = self.config.epsilon
+        return (1 - eps) * q.max(-1).values + eps * q.mean(-1)
 
     # -- saving ---------------------------------------------------------------------------------
     def _extra_state(self) -> dict[str, Any]:
@@ -173,4 +240,5 @@ class OptionCritic(OptionBaseline):
     def _load_extra_state(self, state: dict[str, Any]) -> None:
         super()._load_extra_state(state)
         self.target_net.load_state_dict(state["target_net"])
+        self._target_sampler = None
         self._target_syncs = int(state["target_syncs"])

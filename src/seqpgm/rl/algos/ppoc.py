@@ -23,8 +23,15 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm.rl.algos._option_baseline import OPTION_FIELDS, OptionBaseline, OptionBaselineConfig
+from seqpgm.rl.algos._option_gradients import (
+    OptionGradientPlan,
+    at_rows,
+    gaussian_entropy_terms,
+    gaussian_terms,
+    termination_terms,
+)
 from seqpgm.rl.algos.base import OnPolicyConfig
-from seqpgm.rl.losses import ppo_clip_loss
+from seqpgm.rl.losses import ppo_clip_loss, ppo_clip_loss_and_gradient
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
 from seqpgm.rl.option_losses import termination_loss
 
@@ -76,7 +83,8 @@ class PPOC(OptionBaseline):
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         flat = self._gae_batch(batch, OPTION_FIELDS)
-        stats = self._train_epochs(flat, self._minibatch_loss, STAT_NAMES)
+        step = self._gradient_step(self._minibatch_loss, self._analytic_loss)
+        stats = self._train_epochs(flat, step, STAT_NAMES)
         return {**stats, "termination_rate": self._termination_rate(batch)}
 
     def _minibatch_loss(
@@ -114,3 +122,51 @@ class PPOC(OptionBaseline):
         )
         stats = [policy_loss, option_loss, term_loss, value_loss, option_entropy, entropy, kl]
         return loss, torch.stack([*stats, clipped]).detach()
+
+    def _analytic_loss(
+        self, plan: OptionGradientPlan, minibatch: dict[str, torch.Tensor]
+    ) -> torch.Tensor:
+        """:meth:`_minibatch_loss`'s terms and statistics, its gradient written through
+        ``plan``."""
+        c = self.config
+        out = plan.forward(minibatch["obs"])
+        option, prev = minibatch["option"], minibatch["prev_option"]
+        n = option.numel()
+        rows = plan.rows(n)
+        advantage = minibatch["advantage"]
+        gaussian = gaussian_terms(out, option, rows, minibatch["action"])
+        policy_loss, kl, clipped, d_log_prob = ppo_clip_loss_and_gradient(
+            gaussian.log_prob, minibatch["old_log_prob"], advantage, c.clip_range
+        )
+        entropy, d_std = gaussian_entropy_terms(out, gaussian, option, d_log_prob, c.entropy_coef)
+        option_log_probs = out.option_logits.log_softmax(-1)
+        option_probs = option_log_probs.exp()
+        option_loss = -(option_log_probs[rows, option] * advantage).mean()
+        option_entropy_rows = -(option_probs * option_log_probs).sum(-1)
+        # d/dlogit_j: of −A·log p_o, −A·([j = o] − p_j); of −c·H, c·p_j·(log p_j + H)
+        d_logits = option_probs * (advantage / n)[:, None]
+        d_logits[rows, option] -= advantage / n
+        d_logits += (
+            (c.option_entropy_coef / n)
+            * option_probs
+            * (option_log_probs + option_entropy_rows[:, None])
+        )
+        q = out.values
+        at_start = prev == self.options.start_token
+        prev_index = prev.clamp(max=c.num_options - 1)
+        term_advantage = q[rows, prev_index] - (option_probs * q).sum(-1) + c.termination_reg
+        term_loss, d_beta = termination_terms(out, rows, prev_index, term_advantage, at_start)
+        error = q[rows, option] - minibatch["return"]
+        value_loss = error.pow(2).mean()
+        plan.backward(
+            out,
+            option=option,
+            d_mean=d_log_prob[:, None] * gaussian.d_mean,
+            d_std=d_std,
+            d_beta=d_beta,
+            d_logits=d_logits,
+            d_values=at_rows(q, rows, option, (2.0 * c.value_coef / n) * error),
+        )
+        option_entropy = option_entropy_rows.mean()
+        stats = [policy_loss, option_loss, term_loss, value_loss, option_entropy, entropy, kl]
+        return torch.stack([*stats, clipped])

@@ -1,0 +1,271 @@
+"""The option baselines' network pass with its gradient written out by hand.
+
+With minibatches of 64 (PPOC, AHP, DAC) or rollouts of 5 steps (OC) an autograd node costs
+more than its arithmetic on a CPU: a PPOC minibatch took 1.7 ms through autograd, about half
+of it the graph's own work. :class:`OptionGradientPlan` runs
+:class:`~seqpgm.rl.option_nets.OptionNet`'s forward pass in no-grad tensor ops, keeping what
+the backward pass needs, and writes dLoss/dθ into the parameters' ``.grad`` tensors from the
+gradients of the loss with respect to the network's outputs. Each algorithm computes those
+output gradients in closed form beside its autograd loss (``_minibatch_loss`` stays the
+reference); ``tests/rl/test_option_gradients.py`` checks every algorithm against autograd.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from seqpgm.rl.option_nets import OptionNet
+
+__all__ = [
+    "GaussianTerms",
+    "OptionForward",
+    "OptionGradientPlan",
+    "at_rows",
+    "gaussian_entropy_terms",
+    "gaussian_terms",
+    "termination_terms",
+]
+
+HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+# the activations' backward kernels that autograd itself runs, given the output y:
+# ReLU: grad where y > 0, else 0; tanh: grad·(1 − y²)
+_threshold_backward = torch.ops.aten.threshold_backward
+_tanh_backward = torch.ops.aten.tanh_backward
+
+
+@dataclass
+class OptionForward:
+    """The outputs of one no-grad pass over B states, and the activations kept for backward."""
+
+    hidden: list[torch.Tensor]
+    """[x (B, D), h_1 (count, B, H_1), …, h_L]: the input and every body layer's output."""
+    mean: torch.Tensor
+    """(M, B, A): each option's tanh mean (options first, unlike ``OptionOutputs.mean``)."""
+    std: torch.Tensor
+    """(M, A)."""
+    beta: torch.Tensor
+    """(B, M)."""
+    option_logits: torch.Tensor
+    """(B, M)."""
+    values: torch.Tensor
+    """(B, value_outputs)."""
+
+
+@dataclass
+class GaussianTerms:
+    """log π(a | s, o) of each row's option and its derivatives (all per row)."""
+
+    log_prob: torch.Tensor  # (B,)
+    d_mean: torch.Tensor  # (B, A): d log π / d mean
+    d_std: torch.Tensor  # (B, A): d log π / d std
+    std: torch.Tensor  # (B, A): the row's option's std
+
+
+def gaussian_terms(
+    forward: OptionForward, option: torch.Tensor, rows: torch.Tensor, action: torch.Tensor
+) -> GaussianTerms:
+    """:func:`~seqpgm.rl.nets.gaussian_log_prob` of ``action`` under each row's option, with
+    d/dmean = (a − μ)/σ² and d/dstd = (a − μ)²/σ³ − 1/σ."""
+    mean = forward.mean[option, rows]
+    std = forward.std[option]
+    var = std * std
+    diff = action - mean
+    log_prob = (-(diff * diff) / (2 * var) - std.log() - HALF_LOG_2PI).sum(-1)
+    return GaussianTerms(log_prob, diff / var, diff * diff / (var * std) - 1.0 / std, std)
+
+
+def gaussian_entropy_terms(
+    forward: OptionForward,
+    terms: GaussianTerms,
+    option: torch.Tensor,
+    d_log_prob: torch.Tensor,
+    entropy_coef: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The Gaussian entropy of the rows' options (mean over rows), and dLoss/dstd (M, A) of a
+    loss holding ``Σ_rows d_log_prob·log π(a | s, o)`` and ``−entropy_coef·entropy``."""
+    n = option.shape[0]
+    entropy = (0.5 + HALF_LOG_2PI + terms.std.log()).sum(-1).mean()
+    d_std_rows = d_log_prob[:, None] * terms.d_std - (entropy_coef / n) / terms.std
+    return entropy, torch.zeros_like(forward.std).index_add_(0, option, d_std_rows)
+
+
+def at_rows(
+    like: torch.Tensor, rows: torch.Tensor, index: torch.Tensor, values: torch.Tensor
+) -> torch.Tensor:
+    """Zeros shaped ``like`` holding ``values`` at (rows, index): the gradient of a loss that
+    reads one column per row."""
+    out = torch.zeros_like(like)
+    out[rows, index] = values
+    return out
+
+
+def termination_terms(
+    forward: OptionForward,
+    rows: torch.Tensor,
+    prev_index: torch.Tensor,
+    advantage: torch.Tensor,
+    at_start: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`~seqpgm.rl.option_losses.termination_loss` on β(s, o⁻) (eq. 2.21) and its
+    gradient dLoss/dβ (B, M): the advantage, held fixed, over B where o⁻ continues."""
+    continuing = (~at_start).to(advantage.dtype)
+    loss = (forward.beta[rows, prev_index] * advantage * continuing).mean()
+    return loss, at_rows(forward.beta, rows, prev_index, advantage * continuing / rows.shape[0])
+
+
+class OptionGradientPlan:
+    """The tensors of one :class:`OptionNet` that the hand-written pass reads and writes.
+
+    Collected once per update (attribute lookups through the modules would cost as much as the
+    arithmetic). Every parameter must have a ``.grad`` tensor of its own shape (the agents'
+    flat gradient views).
+    """
+
+    def __init__(self, net: OptionNet) -> None:
+        bodies = net.bodies
+        self.num_options, self.count = net.num_options, bodies.count
+        self.tanh = net.activation == "tanh"  # else ReLU
+        self.weights, self.biases = list(bodies.weights), list(bodies.biases)
+        self.mean_weight, self.mean_bias = net.mean_weight, net.mean_bias
+        self.beta_weight, self.beta_bias = net.beta_weight, net.beta_bias
+        self.option_weight, self.option_bias = net.option_head.weight, net.option_head.bias
+        self.value_weight, self.value_bias = net.value_head.weight, net.value_head.bias
+        self.std_param = net.std_param
+        for p in net.parameters():
+            if p.grad is None or p.grad.shape != p.shape:
+                raise ValueError("every parameter needs a .grad tensor of its own shape")
+        self._rows = torch.arange(0)
+
+    def rows(self, n: int) -> torch.Tensor:
+        """``arange(n)``, made once per size (an arange costs as much as a gather)."""
+        if self._rows.shape[0] != n:
+            self._rows = torch.arange(n)
+        return self._rows
+
+    @torch.no_grad()
+    def forward(self, obs: torch.Tensor) -> OptionForward:
+        """``OptionNet.forward`` with the same operations, keeping the body activations."""
+        activation = torch.tanh if self.tanh else torch.relu
+        hidden = [obs]
+        h = obs.expand(self.count, *obs.shape)
+        for weight, bias in zip(self.weights, self.biases, strict=True):
+            h = activation(torch.baddbmm(bias, h, weight))
+            hidden.append(h)
+        m = self.num_options
+        mean = torch.tanh(torch.baddbmm(self.mean_bias, h[:m], self.mean_weight))
+        beta = torch.sigmoid(torch.baddbmm(self.beta_bias, h[m : 2 * m], self.beta_weight))
+        return OptionForward(
+            hidden=hidden,
+            mean=mean,
+            std=F.softplus(self.std_param),
+            beta=beta.squeeze(-1).T,
+            option_logits=torch.addmm(self.option_bias, h[2 * m], self.option_weight.T),
+            values=torch.addmm(self.value_bias, h[2 * m + 1], self.value_weight.T),
+        )
+
+    @torch.no_grad()
+    def backward(
+        self,
+        forward: OptionForward,
+        *,
+        option: torch.Tensor | None = None,
+        d_mean: torch.Tensor | None = None,
+        d_std: torch.Tensor | None = None,
+        d_beta: torch.Tensor | None = None,
+        d_logits: torch.Tensor | None = None,
+        d_values: torch.Tensor | None = None,
+    ) -> None:
+        """Overwrite every parameter's gradient with dLoss/dθ, given dLoss/d(outputs).
+
+        Parameters
+        ----------
+        forward : OptionForward
+            The pass the loss was computed on.
+        option : Tensor of int64, shape (B,), optional
+            Each row's option: ``d_mean`` is the gradient with respect to that option's mean
+            (the loss reads no other option's action).
+        d_mean : Tensor, shape (B, A), optional
+        d_std : Tensor, shape (M, A), optional
+        d_beta, d_logits : Tensor, shape (B, M), optional
+        d_values : Tensor, shape (B, value_outputs), optional
+            A missing output gradient is zero.
+        """
+        m, hidden = self.num_options, forward.hidden
+        top = hidden[-1]
+        batch, width = top.shape[1:]
+        # dLoss/d(top layer) of the action, termination, π_O and critic bodies, in that order
+        d_top: list[torch.Tensor] = []
+        # the action heads: tanh means, read at each row's option only
+        if d_mean is None:
+            _zero(self.mean_weight, self.mean_bias)
+            d_top.append(top.new_zeros(m, batch, width))
+        else:
+            assert option is not None
+            rows = self.rows(option.shape[0])
+            mean = forward.mean[option, rows]
+            d_pre = torch.zeros_like(forward.mean)
+            d_pre[option, rows] = d_mean * (1.0 - mean * mean)
+            _batched_linear_backward(self.mean_weight, self.mean_bias, top[:m], d_pre)
+            d_top.append(torch.bmm(d_pre, self.mean_weight.mT))
+        if d_std is None:
+            _zero(self.std_param)
+        else:  # softplus' derivative is the sigmoid
+            torch.mul(d_std, torch.sigmoid(self.std_param), out=_grad(self.std_param))
+        # the termination heads: sigmoids
+        if d_beta is None:
+            _zero(self.beta_weight, self.beta_bias)
+            d_top.append(top.new_zeros(m, batch, width))
+        else:
+            beta = forward.beta
+            d_pre = (d_beta * beta * (1.0 - beta)).T.unsqueeze(-1)  # (M, B, 1)
+            _batched_linear_backward(self.beta_weight, self.beta_bias, top[m : 2 * m], d_pre)
+            d_top.append(torch.bmm(d_pre, self.beta_weight.mT))
+        # π_O's logits and the critic
+        for weight, bias, body, grad in (
+            (self.option_weight, self.option_bias, 2 * m, d_logits),
+            (self.value_weight, self.value_bias, 2 * m + 1, d_values),
+        ):
+            if grad is None:
+                _zero(weight, bias)
+                d_top.append(top.new_zeros(1, batch, width))
+                continue
+            torch.mm(grad.T, top[body], out=_grad(weight))
+            torch.sum(grad, 0, out=_grad(bias))
+            d_top.append((grad @ weight).unsqueeze(0))
+        # the bodies, last layer first
+        grad = torch.cat(d_top)
+        for i in range(len(self.weights) - 1, -1, -1):
+            y = hidden[i + 1]
+            d_pre = _tanh_backward(grad, y) if self.tanh else _threshold_backward(grad, y, 0)
+            weight, bias = self.weights[i], self.biases[i]
+            if i == 0:  # the input is shared by every body
+                x = hidden[0].T.expand(self.count, -1, -1)
+                torch.bmm(x, d_pre, out=_grad(weight))
+                torch.sum(d_pre, 1, keepdim=True, out=_grad(bias))
+            else:
+                _batched_linear_backward(weight, bias, hidden[i], d_pre)
+                grad = torch.bmm(d_pre, weight.mT)
+
+
+def _grad(parameter: torch.Tensor) -> torch.Tensor:
+    grad = parameter.grad
+    assert grad is not None
+    return grad
+
+
+def _zero(*parameters: torch.Tensor) -> None:
+    for parameter in parameters:
+        _grad(parameter).zero_()
+
+
+def _batched_linear_backward(
+    weight: torch.Tensor, bias: torch.Tensor, x: torch.Tensor, d_out: torch.Tensor
+) -> None:
+    """dW = xᵀ·g and db = Σ_rows g for ``baddbmm(bias, x, weight)``: weight (K, in, out),
+    bias (K, 1, out), x (K, B, in), g (K, B, out)."""
+    torch.bmm(x.mT, d_out, out=_grad(weight))
+    torch.sum(d_out, 1, keepdim=True, out=_grad(bias))

@@ -1,0 +1,166 @@
+"""The option baselines' hand-written gradients against autograd on the same losses."""
+
+import pytest
+import torch
+
+from seqpgm.rl.algos import AHP, DAC, PPOC, OptionCritic
+from seqpgm.rl.algos._option_gradients import OptionGradientPlan
+from seqpgm.rl.option_nets import OptionNet
+from tests.rl.chain import CHAIN
+
+M = 4  # options; the start token is M
+OBS, ACT = 6, 3
+
+
+def _agent(cls, activation="tanh", hidden=(16, 8), **hparams):
+    """An agent whose network is a float64 OptionNet of other sizes than the chain's (the
+    losses read only ``net``, ``config`` and the start token), every parameter with a .grad."""
+    agent = cls(CHAIN, seed=0, rollout_length=8, **hparams)
+    torch.manual_seed(1)
+    net = OptionNet(OBS, ACT, M, hidden, activation, agent.net.value_outputs).double()
+    with torch.no_grad():  # away from the small initial heads, so that every term matters
+        for p in net.parameters():
+            p.data = (p + 0.3 * torch.randn_like(p)).contiguous()
+        net.std_param.copy_(torch.randn(M, ACT) * 0.3)
+    for p in net.parameters():
+        p.grad = torch.zeros_like(p)
+    agent.net = net
+    return agent
+
+
+def _minibatch(agent, size=40, seed=0, log_prob_of=None):
+    """Random rows with episode starts, terminations and every option; old log-probabilities
+    near the current ones, so that some ratios are clipped and some are not."""
+    g = torch.Generator().manual_seed(seed)
+
+    def randn(*shape):
+        return torch.randn(*shape, generator=g, dtype=torch.float64)
+
+    prev = torch.randint(0, M + 1, (size,), generator=g)  # M = an episode's start
+    prev[:2] = torch.tensor([M, 2])  # at least one start and one continuing option
+    option = torch.randint(0, M, (size,), generator=g)
+    termination = ((torch.rand(size, generator=g) < 0.5) | (prev == M)).double()
+    termination[1] = 0.0
+    option = torch.where(termination.bool(), option, prev.clamp(max=M - 1))
+    mixture = torch.rand(size, M, generator=g, dtype=torch.float64)
+    batch = {
+        "obs": randn(size, OBS),
+        "prev_option": prev,
+        "option": option,
+        "termination": termination,
+        "action": randn(size, ACT).clamp(-1.5, 1.5),
+        "old_mixture": mixture / mixture.sum(-1, keepdim=True),
+        "advantage": randn(size),
+        "return": randn(size),
+    }
+    if log_prob_of is not None:
+        batch["old_log_prob"] = log_prob_of(batch) + 0.3 * randn(size)
+    assert (prev == M).any() and (prev < M).any() and (termination == 0).any()
+    return batch
+
+
+def _autograd(agent, loss_fn, batch):
+    agent.net.zero_grad(set_to_none=False)
+    loss, stats = loss_fn(batch)
+    loss.backward()
+    return stats, [p.grad.clone() for p in agent.net.parameters()]
+
+
+def _analytic(agent, loss_fn, batch):
+    for p in agent.net.parameters():
+        p.grad.fill_(float("nan"))  # every gradient must be written, none left over
+    stats = loss_fn(OptionGradientPlan(agent.net), batch)
+    return stats, [p.grad.clone() for p in agent.net.parameters()]
+
+
+def _check(agent, autograd_loss, analytic_loss, batch):
+    expected_stats, expected = _autograd(agent, autograd_loss, batch)
+    stats, grads = _analytic(agent, analytic_loss, batch)
+    torch.testing.assert_close(stats, expected_stats.to(stats.dtype), rtol=1e-9, atol=1e-12)
+    names = [name for name, _ in agent.net.named_parameters()]
+    assert any(g.abs().max() > 1e-3 for g in expected)
+    for name, got, want in zip(names, grads, expected, strict=True):
+        torch.testing.assert_close(got, want, rtol=1e-8, atol=1e-11, msg=name)
+
+
+def _gaussian_old_log_prob(agent):
+    from seqpgm.rl.nets import gaussian_log_prob
+
+    def log_prob(batch):
+        with torch.no_grad():
+            out = agent.net(batch["obs"])
+            rows = torch.arange(batch["option"].numel())
+            option = batch["option"]
+            return gaussian_log_prob(batch["action"], out.mean[rows, option], out.std[option])
+
+    return log_prob
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+@pytest.mark.parametrize("hidden", [(16, 8), (12,), (8, 8, 8)])
+def test_ppoc(activation, hidden):
+    agent = _agent(PPOC, activation, hidden, entropy_coef=0.02, option_entropy_coef=0.05)
+    batch = _minibatch(agent, log_prob_of=_gaussian_old_log_prob(agent))
+    _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_ahp(activation):
+    agent = _agent(AHP, activation, entropy_coef=0.03)
+
+    def joint(batch):
+        with torch.no_grad():
+            out = agent.net(batch["obs"])
+            return agent._joint_log_prob(
+                out, batch["prev_option"], batch["option"], batch["termination"], batch["action"]
+            )[0]
+
+    batch = _minibatch(agent, log_prob_of=joint)
+    _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_dac_high(activation):
+    agent = _agent(DAC, activation, option_entropy_coef=0.05)
+
+    def high(batch):
+        with torch.no_grad():
+            out = agent.net(batch["obs"])
+            mixture = agent._mixture(out, batch["prev_option"])
+            return mixture[torch.arange(mixture.shape[0]), batch["option"]].log()
+
+    batch = _minibatch(agent, log_prob_of=high)
+    _check(agent, agent._high_loss, agent._analytic_high_loss, batch)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_dac_low(activation):
+    agent = _agent(DAC, activation, entropy_coef=0.02)
+    batch = _minibatch(agent, log_prob_of=_gaussian_old_log_prob(agent))
+    _check(agent, agent._low_loss, agent._analytic_low_loss, batch)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+@pytest.mark.parametrize("size", [5, 20])
+def test_option_critic(activation, size):
+    agent = _agent(OptionCritic, activation, termination_reg=0.05)
+    batch = _minibatch(agent, size=size)
+    _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
+
+
+def test_the_forward_pass_is_the_modules():
+    agent = _agent(PPOC)
+    obs = torch.randn(9, OBS, dtype=torch.float64)
+    out = OptionGradientPlan(agent.net).forward(obs)
+    expected = agent.net(obs)
+    assert torch.equal(out.mean.transpose(0, 1), expected.mean)
+    assert torch.equal(out.beta, expected.beta)
+    assert torch.equal(out.option_logits, expected.option_logits)
+    assert torch.equal(out.values, expected.values)
+    assert torch.equal(out.std, expected.std)
+
+
+def test_a_plan_needs_gradient_tensors():
+    net = OptionNet(OBS, ACT, M)
+    with pytest.raises(ValueError, match=r"\.grad"):
+        OptionGradientPlan(net)
