@@ -134,3 +134,25 @@ def test_unknown_activation_is_refused_by_the_networks():
         ActorCritic(3, 1, activation="sigmoid")
     with pytest.raises(ValueError, match="activation"):
         SkillActionNet(3, 1, activation="gelu")
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+@pytest.mark.parametrize(("batch", "value_outputs"), [(1, 4), (3, 5)])
+def test_option_sampler_agrees_with_the_module(activation, batch, value_outputs):
+    from seqpgm.rl.option_nets import OptionNet, option_sampler
+
+    torch.manual_seed(0)
+    net = OptionNet(7, 3, 4, (16, 8), activation, value_outputs)
+    with torch.no_grad():  # away from the small initial heads, so that every head matters
+        for p in net.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    obs = torch.randn(batch, 7)
+    with torch.no_grad():
+        expected = net(obs)
+    got = option_sampler(net)(obs.numpy())
+    np.testing.assert_allclose(got.mean, expected.mean.transpose(0, 1).numpy(), atol=1e-6)
+    np.testing.assert_allclose(got.std, expected.std.numpy(), atol=1e-6)
+    np.testing.assert_allclose(got.beta, expected.beta.numpy(), atol=1e-6)
+    np.testing.assert_allclose(got.option_logits, expected.option_logits.numpy(), atol=1e-6)
+    np.testing.assert_allclose(got.values, expected.values.numpy(), atol=1e-6)
+    assert got.values.shape == (batch, value_outputs) and got.beta.shape == (batch, 4)

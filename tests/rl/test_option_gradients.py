@@ -160,6 +160,17 @@ def test_the_forward_pass_is_the_modules():
     assert torch.equal(out.std, expected.std)
 
 
+def test_a_pass_without_the_action_bodies_gives_the_other_outputs():
+    agent = _agent(DAC)
+    obs = torch.randn(9, OBS, dtype=torch.float64)
+    out = OptionGradientPlan(agent.net).forward(obs, actions=False)
+    expected = agent.net(obs)
+    assert out.mean is None and len(out.hidden[1]) == M + 2
+    torch.testing.assert_close(out.beta, expected.beta, rtol=1e-12, atol=0)
+    torch.testing.assert_close(out.option_logits, expected.option_logits, rtol=1e-12, atol=0)
+    torch.testing.assert_close(out.values, expected.values, rtol=1e-12, atol=0)
+
+
 def test_a_plan_needs_gradient_tensors():
     net = OptionNet(OBS, ACT, M)
     with pytest.raises(ValueError, match=r"\.grad"):

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from numpy.typing import NDArray
+from scipy.special import expit
 from torch import nn
 
 from seqpgm.rl.nets import _NUMPY_ACTIVATIONS, activation_module, layer_init
@@ -140,38 +141,61 @@ class NumpyOptionOutputs(NamedTuple):
 def option_sampler(net: OptionNet) -> Callable[[NDArray[np.float32]], NumpyOptionOutputs]:
     """``net``'s forward pass in numpy on float32 copies of its weights, for acting one step
     at a time (where torch's per-operation cost exceeds the arithmetic); valid while the
-    parameters are unchanged. The update recomputes everything with the module."""
-    bodies, m = net.bodies, net.num_options
+    parameters are unchanged. The update recomputes everything with the module.
 
-    def copy(t: torch.Tensor) -> NDArray[np.float32]:
-        return t.detach().float().numpy().copy()
+    Every body's head is one block of one batched product: body k's head weights fill the
+    first columns of the k-th (H, K) matrix, zeros the rest (K the widest head), so that the
+    2M + 2 heads cost one product instead of four; the results agree with the module up to
+    float32 rounding."""
+    bodies, m = net.bodies, net.num_options
+    count, first_width, width = bodies.count, bodies.widths[0], bodies.out_dim
+    actions, values = net.action_dim, net.value_outputs
+
+    def view(t: torch.Tensor) -> NDArray[np.float32]:
+        # no copy: the sampler lives while the parameters stay as they are, and the pieces
+        # put together below are copied by their assembly
+        return t.detach().float().numpy()
 
     with torch.no_grad():
         (first_w, first_b), *later = [
-            (copy(w), copy(b)) for w, b in zip(bodies.weights, bodies.biases, strict=True)
+            (view(w), view(b)) for w, b in zip(bodies.weights, bodies.biases, strict=True)
         ]
         # the first layers side by side: one (D, count·H) product for all bodies
         first_w = np.ascontiguousarray(first_w.transpose(1, 0, 2).reshape(first_w.shape[1], -1))
         first_b = first_b.reshape(-1)
-        mean_w, mean_b = copy(net.mean_weight), copy(net.mean_bias)
-        beta_w, beta_b = copy(net.beta_weight), copy(net.beta_bias)
-        option_w, option_b = copy(net.option_head.weight.T), copy(net.option_head.bias)
-        value_w, value_b = copy(net.value_head.weight.T), copy(net.value_head.bias)
-        std = copy(F.softplus(net.std_param))
-    act, count, width = _NUMPY_ACTIVATIONS[net.activation], bodies.count, bodies.widths[0]
-    tanh, exp = np.tanh, np.exp
+        head_w = np.zeros((count, width, max(actions, m, values)), np.float32)
+        head_b = np.zeros((count, 1, head_w.shape[2]), np.float32)
+        head_w[:m, :, :actions], head_b[:m, :, :actions] = (
+            view(net.mean_weight),
+            view(net.mean_bias),
+        )
+        head_w[m : 2 * m, :, :1], head_b[m : 2 * m, :, :1] = (
+            view(net.beta_weight),
+            view(net.beta_bias),
+        )
+        head_w[2 * m, :, :m], head_b[2 * m, 0, :m] = (
+            view(net.option_head.weight.T),
+            view(net.option_head.bias),
+        )
+        head_w[2 * m + 1, :, :values], head_b[2 * m + 1, 0, :values] = (
+            view(net.value_head.weight.T),
+            view(net.value_head.bias),
+        )
+        std = F.softplus(net.std_param).numpy()
+    act = _NUMPY_ACTIVATIONS[net.activation]
 
     def outputs(obs: NDArray[np.float32]) -> NumpyOptionOutputs:
-        h = act(obs @ first_w + first_b).reshape(obs.shape[0], count, width).transpose(1, 0, 2)
+        h = act(obs @ first_w + first_b).reshape(obs.shape[0], count, first_width)
+        h = h.transpose(1, 0, 2)
         for weight, bias in later:
             h = act(h @ weight + bias)
-        beta = 1.0 / (1.0 + exp(-(h[m : 2 * m] @ beta_w + beta_b)))
+        heads = h @ head_w + head_b  # (count, B, K)
         return NumpyOptionOutputs(
-            mean=tanh(h[:m] @ mean_w + mean_b),
+            mean=np.tanh(heads[:m, :, :actions]),
             std=std,
-            beta=beta[..., 0].T,
-            option_logits=h[2 * m] @ option_w + option_b,
-            values=h[2 * m + 1] @ value_w + value_b,
+            beta=expit(heads[m : 2 * m, :, 0].T),
+            option_logits=heads[2 * m, :, :m],
+            values=heads[2 * m + 1, :, :values],
         )
 
     return outputs

@@ -42,9 +42,11 @@ class OptionForward:
     """The outputs of one no-grad pass over B states, and the activations kept for backward."""
 
     hidden: list[torch.Tensor]
-    """[x (B, D), h_1 (count, B, H_1), …, h_L]: the input and every body layer's output."""
-    mean: torch.Tensor
-    """(M, B, A): each option's tanh mean (options first, unlike ``OptionOutputs.mean``)."""
+    """[x (B, D), h_1 (K, B, H_1), …, h_L]: the input and the layer outputs of the K bodies
+    that ran (all 2M + 2, or the M + 2 after the action bodies)."""
+    mean: torch.Tensor | None
+    """(M, B, A): each option's tanh mean (options first, unlike ``OptionOutputs.mean``); None
+    where the pass left the action bodies out."""
     std: torch.Tensor
     """(M, A)."""
     beta: torch.Tensor
@@ -70,6 +72,7 @@ def gaussian_terms(
 ) -> GaussianTerms:
     """:func:`~seqpgm.rl.nets.gaussian_log_prob` of ``action`` under each row's option, with
     d/dmean = (a − μ)/σ² and d/dstd = (a − μ)²/σ³ − 1/σ."""
+    assert forward.mean is not None, "a pass without the action bodies has no actions"
     mean = forward.mean[option, rows]
     std = forward.std[option]
     var = std * std
@@ -147,24 +150,30 @@ class OptionGradientPlan:
         return self._rows
 
     @torch.no_grad()
-    def forward(self, obs: torch.Tensor) -> OptionForward:
-        """``OptionNet.forward`` with the same operations, keeping the body activations."""
+    def forward(self, obs: torch.Tensor, actions: bool = True) -> OptionForward:
+        """``OptionNet.forward`` with the same operations, keeping the body activations;
+        ``actions=False`` leaves out the M action bodies (a loss that reads no action: DAC's
+        high MDP), which are the first bodies."""
         activation = torch.tanh if self.tanh else torch.relu
-        hidden = [obs]
-        h = obs.expand(self.count, *obs.shape)
-        for weight, bias in zip(self.weights, self.biases, strict=True):
-            h = activation(torch.baddbmm(bias, h, weight))
-            hidden.append(h)
         m = self.num_options
-        mean = torch.tanh(torch.baddbmm(self.mean_bias, h[:m], self.mean_weight))
-        beta = torch.sigmoid(torch.baddbmm(self.beta_bias, h[m : 2 * m], self.beta_weight))
+        first = 0 if actions else m
+        hidden = [obs]
+        h = obs.expand(self.count - first, *obs.shape)
+        for weight, bias in zip(self.weights, self.biases, strict=True):
+            h = activation(torch.baddbmm(bias[first:], h, weight[first:]))
+            hidden.append(h)
+        mean = None
+        if actions:
+            mean = torch.tanh(torch.baddbmm(self.mean_bias, h[:m], self.mean_weight))
+        h = h[m - first :]  # the termination bodies, π_O's and the critic's
+        beta = torch.sigmoid(torch.baddbmm(self.beta_bias, h[:m], self.beta_weight))
         return OptionForward(
             hidden=hidden,
             mean=mean,
             std=F.softplus(self.std_param),
             beta=beta.squeeze(-1).T,
-            option_logits=torch.addmm(self.option_bias, h[2 * m], self.option_weight.T),
-            values=torch.addmm(self.value_bias, h[2 * m + 1], self.value_weight.T),
+            option_logits=torch.addmm(self.option_bias, h[m], self.option_weight.T),
+            values=torch.addmm(self.value_bias, h[m + 1], self.value_weight.T),
         )
 
     @torch.no_grad()
@@ -196,21 +205,24 @@ class OptionGradientPlan:
         """
         m, hidden = self.num_options, forward.hidden
         top = hidden[-1]
+        first = 0 if forward.mean is not None else m  # the first body that ran
         batch, width = top.shape[1:]
-        # dLoss/d(top layer) of the action, termination, π_O and critic bodies, in that order
+        # dLoss/d(top layer) of the bodies that ran: actions, terminations, π_O, critic
         d_top: list[torch.Tensor] = []
         # the action heads: tanh means, read at each row's option only
         if d_mean is None:
             _zero(self.mean_weight, self.mean_bias)
-            d_top.append(top.new_zeros(m, batch, width))
+            if forward.mean is not None:
+                d_top.append(top.new_zeros(m, batch, width))
         else:
-            assert option is not None
+            assert option is not None and forward.mean is not None
             rows = self.rows(option.shape[0])
             mean = forward.mean[option, rows]
             d_pre = torch.zeros_like(forward.mean)
             d_pre[option, rows] = d_mean * (1.0 - mean * mean)
             _batched_linear_backward(self.mean_weight, self.mean_bias, top[:m], d_pre)
             d_top.append(torch.bmm(d_pre, self.mean_weight.mT))
+        top = top[m - first :]  # the termination bodies, π_O's and the critic's
         if d_std is None:
             _zero(self.std_param)
         else:  # softplus' derivative is the sigmoid
@@ -222,12 +234,12 @@ class OptionGradientPlan:
         else:
             beta = forward.beta
             d_pre = (d_beta * beta * (1.0 - beta)).T.unsqueeze(-1)  # (M, B, 1)
-            _batched_linear_backward(self.beta_weight, self.beta_bias, top[m : 2 * m], d_pre)
+            _batched_linear_backward(self.beta_weight, self.beta_bias, top[:m], d_pre)
             d_top.append(torch.bmm(d_pre, self.beta_weight.mT))
         # π_O's logits and the critic
         for weight, bias, body, grad in (
-            (self.option_weight, self.option_bias, 2 * m, d_logits),
-            (self.value_weight, self.value_bias, 2 * m + 1, d_values),
+            (self.option_weight, self.option_bias, m, d_logits),
+            (self.value_weight, self.value_bias, m + 1, d_values),
         ):
             if grad is None:
                 _zero(weight, bias)
@@ -236,19 +248,23 @@ class OptionGradientPlan:
             torch.mm(grad.T, top[body], out=_grad(weight))
             torch.sum(grad, 0, out=_grad(bias))
             d_top.append((grad @ weight).unsqueeze(0))
-        # the bodies, last layer first
+        # the bodies that ran, last layer first; the others' gradients are zero
         grad = torch.cat(d_top)
         for i in range(len(self.weights) - 1, -1, -1):
             y = hidden[i + 1]
             d_pre = _tanh_backward(grad, y) if self.tanh else _threshold_backward(grad, y, 0)
             weight, bias = self.weights[i], self.biases[i]
+            weight_grad, bias_grad = _grad(weight), _grad(bias)
+            if first:
+                weight_grad[:first].zero_()
+                bias_grad[:first].zero_()
             if i == 0:  # the input is shared by every body
-                x = hidden[0].T.expand(self.count, -1, -1)
-                torch.bmm(x, d_pre, out=_grad(weight))
-                torch.sum(d_pre, 1, keepdim=True, out=_grad(bias))
+                x = hidden[0].T.expand(self.count - first, -1, -1)
+                torch.bmm(x, d_pre, out=weight_grad[first:])
             else:
-                _batched_linear_backward(weight, bias, hidden[i], d_pre)
-                grad = torch.bmm(d_pre, weight.mT)
+                torch.bmm(hidden[i].mT, d_pre, out=weight_grad[first:])
+                grad = torch.bmm(d_pre, weight[first:].mT)
+            torch.sum(d_pre, 1, keepdim=True, out=bias_grad[first:])
 
 
 def _grad(parameter: torch.Tensor) -> torch.Tensor:

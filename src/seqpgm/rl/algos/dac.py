@@ -164,7 +164,7 @@ class DAC(OptionBaseline):
     ) -> torch.Tensor:
         """:meth:`_high_loss`'s terms and statistics, its gradient written through ``plan``."""
         c = self.config
-        out = plan.forward(minibatch["obs"])
+        out = plan.forward(minibatch["obs"], actions=False)  # π̂ reads no action
         option, prev = minibatch["option"], minibatch["prev_option"]
         n = option.numel()
         rows = plan.rows(n)
