@@ -232,8 +232,17 @@ def _adam_moments(agent):
         (SkillAction, True, "skills", slice(0, 4)),
         (SkillAction, False, "skills", slice(0, 4)),
         (SkillAction, True, "critic_head.weight", None),
+        (PPOC, True, "value_head", None),
+        (DAC, True, "bodies", None),
     ],
-    ids=["ppo-autograd", "sa-hand-written", "sa-autograd", "sa-hand-written-head"],
+    ids=[
+        "ppo-autograd",
+        "sa-hand-written",
+        "sa-autograd",
+        "sa-hand-written-head",
+        "ppoc-hand-written",
+        "dac-hand-written",
+    ],
 )
 def test_frozen_parameters_and_their_adam_moments_do_not_move(algo_cls, analytic, name, rows):
     agent = algo_cls(ENV, seed=0, **SMALL)

@@ -4,6 +4,7 @@ OC's target network."""
 
 import math
 import re
+import time
 
 import numpy as np
 import pytest
@@ -702,6 +703,13 @@ def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
         return torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=torch.float64) * len(calls)
 
     agent._update_once = fake_update  # instant: the iterations' time is the rollouts'
+    collect = agent._collect
+
+    def slow_collect(length, logger):
+        time.sleep(0.01)  # each rollout clearly longer than the rest of its iteration
+        return collect(length, logger)
+
+    agent._collect = slow_collect
     stats = []
     agent.learn(18, callback=lambda _, s: stats.append(s))
     assert calls == [4, 4, 4, 4, 2]  # iterations of 12 steps, then 6: its last rollout is short
@@ -714,6 +722,7 @@ def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
         spent = s["rollout_seconds"] + s["update_seconds"]
         assert spent == pytest.approx(s["rollout_steps"] / s["steps_per_second"])
         assert s["rollout_seconds"] > 0.8 * spent  # every rollout's time counted
+        assert s["rollout_seconds"] >= 0.01 * s["gradient_steps"]
 
 
 def test_option_critic_logs_every_step_of_its_short_rollouts():

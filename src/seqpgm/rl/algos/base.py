@@ -342,10 +342,7 @@ class OnPolicyAlgorithm:
 
         def step(minibatch: dict[str, torch.Tensor]) -> torch.Tensor:
             loss, stats = minibatch_loss(minibatch)
-            if loss is None:
-                self._clip_and_step_gradients()
-            else:
-                self._clip_and_step(loss)
+            self._optimizer_step(loss)
             return stats
 
         c = self.config
@@ -502,6 +499,14 @@ class OnPolicyAlgorithm:
             self._episodes_done[i] += 1
         self._episode_return[done] = 0.0
         self._episode_length[done] = 0
+
+    def _optimizer_step(self, loss: torch.Tensor | None) -> None:
+        """One clipped Adam step: on ``loss`` through autograd, or, where ``loss`` is None, on
+        the gradient a hand-written path has already written."""
+        if loss is None:
+            self._clip_and_step_gradients()
+        else:
+            self._clip_and_step(loss)
 
     def _clip_and_step(self, loss: torch.Tensor) -> float:
         """Backward, clip the global gradient norm (as ``clip_grad_norm_``), one Adam step."""

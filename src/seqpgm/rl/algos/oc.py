@@ -160,10 +160,7 @@ class OptionCritic(OptionBaseline):
             "return": returns.reshape(size),
         }
         loss, stats = step(minibatch)
-        if loss is None:
-            self._clip_and_step_gradients()
-        else:
-            self._clip_and_step(loss)
+        self._optimizer_step(loss)
         syncs = self.num_timesteps // self.num_envs // c.target_sync_steps
         if syncs > self._target_syncs:
             self.target_net.load_state_dict(self.net.state_dict())
