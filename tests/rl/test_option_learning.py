@@ -14,7 +14,7 @@ from seqpgm.rl.algos import AHP, DAC, PPOC, OptionCritic
 )
 def test_return_rises_on_inverted_pendulum(cls, threshold):
     """InvertedPendulum-v5, 30 720 steps (13-23 s each here): a random policy balances ≈ 8
-    steps. Measured with seeds 0 / 1: PPOC 605 / 710, AHP 460 / 429, DAC 427 / 493, OC 43 / 86
+    steps. Measured with seeds 0 / 1: PPOC 641 / 725, AHP 410 / 427, DAC 465 / 486, OC 184 / 83
     (OC's 5-step A2C learns slowest, as in the thesis' tables)."""
     agent = cls("InvertedPendulum-v5", seed=0).learn(30_720)
     assert len(agent.recent_returns) == 20

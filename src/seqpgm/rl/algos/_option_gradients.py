@@ -12,29 +12,27 @@ reference); ``tests/rl/test_option_gradients.py`` checks every algorithm against
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 
+from seqpgm.rl.algos._backward import HALF_LOG_2PI, activation_backward
+from seqpgm.rl.losses import ppo_clip_loss_and_gradient
 from seqpgm.rl.option_nets import OptionNet
 
 __all__ = [
+    "ClippedGaussian",
     "GaussianTerms",
     "OptionForward",
     "OptionGradientPlan",
     "at_rows",
+    "clipped_gaussian_terms",
     "gaussian_entropy_terms",
     "gaussian_terms",
     "termination_terms",
+    "value_terms",
 ]
-
-HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
-# the activations' backward kernels that autograd itself runs, given the output y:
-# ReLU: grad where y > 0, else 0; tanh: grad·(1 − y²)
-_threshold_backward = torch.ops.aten.threshold_backward
-_tanh_backward = torch.ops.aten.tanh_backward
 
 
 @dataclass
@@ -94,6 +92,54 @@ def gaussian_entropy_terms(
     entropy = (0.5 + HALF_LOG_2PI + terms.std.log()).sum(-1).mean()
     d_std_rows = d_log_prob[:, None] * terms.d_std - (entropy_coef / n) / terms.std
     return entropy, torch.zeros_like(forward.std).index_add_(0, option, d_std_rows)
+
+
+@dataclass
+class ClippedGaussian:
+    """PPO-clip on the rows' option Gaussians with the Gaussian entropy bonus: the values and
+    dLoss/d(outputs) of ``policy_loss − entropy_coef·entropy``."""
+
+    policy_loss: torch.Tensor
+    approx_kl: torch.Tensor
+    clip_fraction: torch.Tensor
+    entropy: torch.Tensor
+    d_mean: torch.Tensor  # (B, A): with respect to each row's option's mean
+    d_std: torch.Tensor  # (M, A)
+
+
+def clipped_gaussian_terms(
+    forward: OptionForward,
+    option: torch.Tensor,
+    rows: torch.Tensor,
+    action: torch.Tensor,
+    old_log_prob: torch.Tensor,
+    advantage: torch.Tensor,
+    clip: float,
+    entropy_coef: float,
+) -> ClippedGaussian:
+    """The intra-option policy's PPO terms (PPOC, DAC's low MDP)."""
+    gaussian = gaussian_terms(forward, option, rows, action)
+    policy_loss, kl, clipped, d_log_prob = ppo_clip_loss_and_gradient(
+        gaussian.log_prob, old_log_prob, advantage, clip
+    )
+    entropy, d_std = gaussian_entropy_terms(forward, gaussian, option, d_log_prob, entropy_coef)
+    return ClippedGaussian(
+        policy_loss, kl, clipped, entropy, d_log_prob[:, None] * gaussian.d_mean, d_std
+    )
+
+
+def value_terms(
+    values: torch.Tensor,
+    rows: torch.Tensor,
+    column: torch.Tensor,
+    target: torch.Tensor,
+    value_coef: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The critic's loss mean((values[row, column] − target)²) and dLoss/dvalues (B, V) of
+    ``value_coef`` times it."""
+    error = values[rows, column] - target
+    d_values = at_rows(values, rows, column, (2.0 * value_coef / rows.shape[0]) * error)
+    return error.pow(2).mean(), d_values
 
 
 def at_rows(
@@ -252,7 +298,7 @@ class OptionGradientPlan:
         grad = torch.cat(d_top)
         for i in range(len(self.weights) - 1, -1, -1):
             y = hidden[i + 1]
-            d_pre = _tanh_backward(grad, y) if self.tanh else _threshold_backward(grad, y, 0)
+            d_pre = activation_backward(grad, y, self.tanh)
             weight, bias = self.weights[i], self.biases[i]
             weight_grad, bias_grad = _grad(weight), _grad(bias)
             if first:

@@ -14,13 +14,13 @@ with PPO-clip surrogates L^O on the skill log-probabilities and L^A on the actio
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from seqpgm.rl.algos._backward import HALF_LOG_2PI, activation_backward
 from seqpgm.rl.losses import ppo_clip_loss_and_gradient
 from seqpgm.rl.nets import SkillActionNet
 
@@ -42,11 +42,6 @@ STAT_NAMES = (
     "skill_approx_kl",
     "clip_fraction",
 )
-_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
-# the activations' backward kernels that autograd itself runs, given the output y:
-# ReLU: grad where y > 0, else 0; tanh: grad·(1 − y²)
-_threshold_backward = torch.ops.aten.threshold_backward
-_tanh_backward = torch.ops.aten.tanh_backward
 
 
 @dataclass
@@ -112,7 +107,7 @@ def _body_backward(
     grad = grad_out
     for i in range(len(layers) - 1, -1, -1):
         y = outputs[i + 1]
-        d_pre = _tanh_backward(grad, y) if tanh else _threshold_backward(grad, y, 0)
+        d_pre = activation_backward(grad, y, tanh)
         grad = layers[i].backward(outputs[i], d_pre, input_from if i == 0 else 0)
     return grad
 
@@ -211,7 +206,7 @@ def loss_and_gradients(
     var = std * std
     diff = batch.action - mean
     log_std = std.log()
-    action_log_prob = (-(diff * diff) / (2 * var) - log_std - _HALF_LOG_2PI).sum(-1)
+    action_log_prob = (-(diff * diff) / (2 * var) - log_std - HALF_LOG_2PI).sum(-1)
     # both PPO-clip surrogates in one pass: column 0 the skill policy, column 1 the actions
     policy_loss, approx_kl, clip_fraction, d_log_prob = ppo_clip_loss_and_gradient(
         torch.stack([skill_log_prob, action_log_prob], 1),
@@ -220,7 +215,7 @@ def loss_and_gradients(
         clip,
     )
     d_skill_log_prob, d_action_log_prob = d_log_prob[:, 0], d_log_prob[:, 1]
-    entropy = (0.5 + _HALF_LOG_2PI + log_std).sum()
+    entropy = (0.5 + HALF_LOG_2PI + log_std).sum()
     critic_hidden = _body_forward(plan.critic_body, decoder_in, plan.tanh)
     q = plan.critic_head.forward(critic_hidden[-1]).squeeze(1)
     q_error = q - batch.action_return

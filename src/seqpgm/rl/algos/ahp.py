@@ -27,6 +27,7 @@ from seqpgm.rl.algos._option_gradients import (
     at_rows,
     gaussian_entropy_terms,
     gaussian_terms,
+    value_terms,
 )
 from seqpgm.rl.losses import ppo_clip_loss, ppo_clip_loss_and_gradient
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
@@ -136,8 +137,9 @@ class AHP(OptionBaseline):
             1 - beta >= tiny, (1 - b) / (1 - beta), 0.0
         )
         d_beta = torch.where(at_start, 0.0, d_joint * d_log_b)
-        error = out.values[rows, prev] - minibatch["return"]
-        value_loss = error.pow(2).mean()
+        value_loss, d_values = value_terms(
+            out.values, rows, prev, minibatch["return"], c.value_coef
+        )
         plan.backward(
             out,
             option=option,
@@ -145,6 +147,6 @@ class AHP(OptionBaseline):
             d_std=d_std,
             d_beta=at_rows(out.beta, rows, prev_index, d_beta),
             d_logits=d_logits,
-            d_values=at_rows(out.values, rows, prev, (2.0 * c.value_coef / n) * error),
+            d_values=d_values,
         )
         return torch.stack([policy_loss, value_loss, entropy, kl, clipped])

@@ -25,8 +25,8 @@ from seqpgm.rl.algos._option_baseline import OptionBaseline, OptionBaselineConfi
 from seqpgm.rl.algos._option_gradients import (
     OptionGradientPlan,
     at_rows,
-    gaussian_entropy_terms,
-    gaussian_terms,
+    clipped_gaussian_terms,
+    value_terms,
 )
 from seqpgm.rl.algos.base import OnPolicyConfig
 from seqpgm.rl.losses import normalize_advantages, ppo_clip_loss, ppo_clip_loss_and_gradient
@@ -210,20 +210,22 @@ class DAC(OptionBaseline):
         c = self.config
         out = plan.forward(minibatch["obs"])
         option = minibatch["option"]
-        n = option.numel()
-        rows = plan.rows(n)
-        gaussian = gaussian_terms(out, option, rows, minibatch["action"])
-        policy_loss, kl, clipped, d_log_prob = ppo_clip_loss_and_gradient(
-            gaussian.log_prob, minibatch["old_log_prob"], minibatch["advantage"], c.clip_range
-        )
-        entropy, d_std = gaussian_entropy_terms(out, gaussian, option, d_log_prob, c.entropy_coef)
-        error = out.values[rows, option] - minibatch["return"]
-        value_loss = error.pow(2).mean()
-        plan.backward(
+        rows = plan.rows(option.numel())
+        actions = clipped_gaussian_terms(
             out,
-            option=option,
-            d_mean=d_log_prob[:, None] * gaussian.d_mean,
-            d_std=d_std,
-            d_values=at_rows(out.values, rows, option, (2.0 * c.value_coef / n) * error),
+            option,
+            rows,
+            minibatch["action"],
+            minibatch["old_log_prob"],
+            minibatch["advantage"],
+            c.clip_range,
+            c.entropy_coef,
         )
-        return torch.stack([policy_loss, value_loss, entropy, kl, clipped])
+        value_loss, d_values = value_terms(
+            out.values, rows, option, minibatch["return"], c.value_coef
+        )
+        plan.backward(
+            out, option=option, d_mean=actions.d_mean, d_std=actions.d_std, d_values=d_values
+        )
+        stats = [actions.policy_loss, value_loss, actions.entropy, actions.approx_kl]
+        return torch.stack([*stats, actions.clip_fraction])

@@ -35,10 +35,10 @@ from seqpgm.rl.algos._noise import NoiseStream
 from seqpgm.rl.algos._option_baseline import GradientStep, OptionBaseline, OptionBaselineConfig
 from seqpgm.rl.algos._option_gradients import (
     OptionGradientPlan,
-    at_rows,
     gaussian_entropy_terms,
     gaussian_terms,
     termination_terms,
+    value_terms,
 )
 from seqpgm.rl.algos.base import OnPolicyConfig, RolloutLogger
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
@@ -212,15 +212,14 @@ class OptionCritic(OptionBaseline):
         prev_index = prev.clamp(max=c.num_options - 1)
         term_advantage = q[rows, prev_index] - self._greedy_value(q) + c.termination_reg
         term_loss, d_beta = termination_terms(out, rows, prev_index, term_advantage, at_start)
-        error = q_option - target
-        value_loss = error.pow(2).mean()
+        value_loss, d_values = value_terms(q, rows, option, target, c.value_coef)
         plan.backward(
             out,
             option=option,
             d_mean=d_log_prob[:, None] * gaussian.d_mean,
             d_std=d_std,
             d_beta=d_beta,
-            d_values=at_rows(q, rows, option, (2.0 * c.value_coef / n) * error),
+            d_values=d_values,
         )
         return torch.stack([policy_loss, term_loss, value_loss, entropy])
 

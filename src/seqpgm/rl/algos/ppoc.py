@@ -25,13 +25,12 @@ from numpy.typing import NDArray
 from seqpgm.rl.algos._option_baseline import OPTION_FIELDS, OptionBaseline, OptionBaselineConfig
 from seqpgm.rl.algos._option_gradients import (
     OptionGradientPlan,
-    at_rows,
-    gaussian_entropy_terms,
-    gaussian_terms,
+    clipped_gaussian_terms,
     termination_terms,
+    value_terms,
 )
 from seqpgm.rl.algos.base import OnPolicyConfig
-from seqpgm.rl.losses import ppo_clip_loss, ppo_clip_loss_and_gradient
+from seqpgm.rl.losses import ppo_clip_loss
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
 from seqpgm.rl.option_losses import termination_loss
 
@@ -134,11 +133,16 @@ class PPOC(OptionBaseline):
         n = option.numel()
         rows = plan.rows(n)
         advantage = minibatch["advantage"]
-        gaussian = gaussian_terms(out, option, rows, minibatch["action"])
-        policy_loss, kl, clipped, d_log_prob = ppo_clip_loss_and_gradient(
-            gaussian.log_prob, minibatch["old_log_prob"], advantage, c.clip_range
+        actions = clipped_gaussian_terms(
+            out,
+            option,
+            rows,
+            minibatch["action"],
+            minibatch["old_log_prob"],
+            advantage,
+            c.clip_range,
+            c.entropy_coef,
         )
-        entropy, d_std = gaussian_entropy_terms(out, gaussian, option, d_log_prob, c.entropy_coef)
         option_log_probs = out.option_logits.log_softmax(-1)
         option_probs = option_log_probs.exp()
         option_loss = -(option_log_probs[rows, option] * advantage).mean()
@@ -156,17 +160,23 @@ class PPOC(OptionBaseline):
         prev_index = prev.clamp(max=c.num_options - 1)
         term_advantage = q[rows, prev_index] - (option_probs * q).sum(-1) + c.termination_reg
         term_loss, d_beta = termination_terms(out, rows, prev_index, term_advantage, at_start)
-        error = q[rows, option] - minibatch["return"]
-        value_loss = error.pow(2).mean()
+        value_loss, d_values = value_terms(q, rows, option, minibatch["return"], c.value_coef)
         plan.backward(
             out,
             option=option,
-            d_mean=d_log_prob[:, None] * gaussian.d_mean,
-            d_std=d_std,
+            d_mean=actions.d_mean,
+            d_std=actions.d_std,
             d_beta=d_beta,
             d_logits=d_logits,
-            d_values=at_rows(q, rows, option, (2.0 * c.value_coef / n) * error),
+            d_values=d_values,
         )
-        option_entropy = option_entropy_rows.mean()
-        stats = [policy_loss, option_loss, term_loss, value_loss, option_entropy, entropy, kl]
-        return torch.stack([*stats, clipped])
+        stats = [
+            actions.policy_loss,
+            option_loss,
+            term_loss,
+            value_loss,
+            option_entropy_rows.mean(),
+            actions.entropy,
+            actions.approx_kl,
+        ]
+        return torch.stack([*stats, actions.clip_fraction])
