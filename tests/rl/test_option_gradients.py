@@ -12,16 +12,17 @@ M = 4  # options; the start token is M
 OBS, ACT = 6, 3
 
 
-def _agent(cls, activation="tanh", hidden=(16, 8), **hparams):
+def _agent(cls, activation="tanh", hidden=(16, 8), num_options=M, **hparams):
     """An agent whose network is a float64 OptionNet of other sizes than the chain's (the
     losses read only ``net``, ``config`` and the start token), every parameter with a .grad."""
-    agent = cls(CHAIN, seed=0, rollout_length=8, **hparams)
+    agent = cls(CHAIN, seed=0, rollout_length=8, num_options=num_options, **hparams)
     torch.manual_seed(1)
-    net = OptionNet(OBS, ACT, M, hidden, activation, agent.net.value_outputs).double()
+    values = agent.net.value_outputs
+    net = OptionNet(OBS, ACT, num_options, hidden, activation, values).double()
     with torch.no_grad():  # away from the small initial heads, so that every term matters
         for p in net.parameters():
             p.data = (p + 0.3 * torch.randn_like(p)).contiguous()
-        net.std_param.copy_(torch.randn(M, ACT) * 0.3)
+        net.std_param.copy_(torch.randn(num_options, ACT) * 0.3)
     for p in net.parameters():
         p.grad = torch.zeros_like(p)
     agent.net = net
@@ -36,13 +37,14 @@ def _minibatch(agent, size=40, seed=0, log_prob_of=None):
     def randn(*shape):
         return torch.randn(*shape, generator=g, dtype=torch.float64)
 
-    prev = torch.randint(0, M + 1, (size,), generator=g)  # M = an episode's start
-    prev[:2] = torch.tensor([M, 2])  # at least one start and one continuing option
-    option = torch.randint(0, M, (size,), generator=g)
-    termination = ((torch.rand(size, generator=g) < 0.5) | (prev == M)).double()
+    m = agent.config.num_options
+    prev = torch.randint(0, m + 1, (size,), generator=g)  # m = an episode's start
+    prev[:2] = torch.tensor([m, m - 1])  # at least one start and one continuing option
+    option = torch.randint(0, m, (size,), generator=g)
+    termination = ((torch.rand(size, generator=g) < 0.5) | (prev == m)).double()
     termination[1] = 0.0
-    option = torch.where(termination.bool(), option, prev.clamp(max=M - 1))
-    mixture = torch.rand(size, M, generator=g, dtype=torch.float64)
+    option = torch.where(termination.bool(), option, prev.clamp(max=m - 1))
+    mixture = torch.rand(size, m, generator=g, dtype=torch.float64)
     batch = {
         "obs": randn(size, OBS),
         "prev_option": prev,
@@ -55,7 +57,7 @@ def _minibatch(agent, size=40, seed=0, log_prob_of=None):
     }
     if log_prob_of is not None:
         batch["old_log_prob"] = log_prob_of(batch) + 0.3 * randn(size)
-    assert (prev == M).any() and (prev < M).any() and (termination == 0).any()
+    assert (prev == m).any() and (prev < m).any() and (termination == 0).any()
     return batch
 
 
@@ -97,16 +99,18 @@ def _gaussian_old_log_prob(agent):
 
 
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
-@pytest.mark.parametrize("hidden", [(16, 8), (12,), (8, 8, 8)])
-def test_ppoc(activation, hidden):
-    agent = _agent(PPOC, activation, hidden, entropy_coef=0.02, option_entropy_coef=0.05)
+@pytest.mark.parametrize(("hidden", "num_options"), [((16, 8), M), ((12,), 2), ((8, 8, 8), 1)])
+def test_ppoc(activation, hidden, num_options):
+    agent = _agent(
+        PPOC, activation, hidden, num_options, entropy_coef=0.02, option_entropy_coef=0.05
+    )
     batch = _minibatch(agent, log_prob_of=_gaussian_old_log_prob(agent))
     _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
 
 
-@pytest.mark.parametrize("activation", ["tanh", "relu"])
-def test_ahp(activation):
-    agent = _agent(AHP, activation, entropy_coef=0.03)
+@pytest.mark.parametrize(("activation", "num_options"), [("tanh", M), ("relu", M), ("tanh", 1)])
+def test_ahp(activation, num_options):
+    agent = _agent(AHP, activation, num_options=num_options, entropy_coef=0.03)
 
     def joint(batch):
         with torch.no_grad():
@@ -119,9 +123,9 @@ def test_ahp(activation):
     _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
 
 
-@pytest.mark.parametrize("activation", ["tanh", "relu"])
-def test_dac_high(activation):
-    agent = _agent(DAC, activation, option_entropy_coef=0.05)
+@pytest.mark.parametrize(("activation", "num_options"), [("tanh", M), ("relu", M), ("relu", 2)])
+def test_dac_high(activation, num_options):
+    agent = _agent(DAC, activation, num_options=num_options, option_entropy_coef=0.05)
 
     def high(batch):
         with torch.no_grad():
@@ -133,17 +137,17 @@ def test_dac_high(activation):
     _check(agent, agent._high_loss, agent._analytic_high_loss, batch)
 
 
-@pytest.mark.parametrize("activation", ["tanh", "relu"])
-def test_dac_low(activation):
-    agent = _agent(DAC, activation, entropy_coef=0.02)
+@pytest.mark.parametrize(("activation", "num_options"), [("tanh", M), ("relu", M), ("tanh", 1)])
+def test_dac_low(activation, num_options):
+    agent = _agent(DAC, activation, num_options=num_options, entropy_coef=0.02)
     batch = _minibatch(agent, log_prob_of=_gaussian_old_log_prob(agent))
     _check(agent, agent._low_loss, agent._analytic_low_loss, batch)
 
 
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
-@pytest.mark.parametrize("size", [5, 20])
-def test_option_critic(activation, size):
-    agent = _agent(OptionCritic, activation, termination_reg=0.05)
+@pytest.mark.parametrize(("size", "num_options"), [(5, M), (20, M), (20, 2)])
+def test_option_critic(activation, size, num_options):
+    agent = _agent(OptionCritic, activation, num_options=num_options, termination_reg=0.05)
     batch = _minibatch(agent, size=size)
     _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
 
