@@ -624,11 +624,13 @@ def test_option_critic_bootstraps_from_the_target_network_and_syncs_it():
         assert torch.equal(agent.target_net.state_dict()[name], value), name
 
 
-def _target_u(agent, obs):
-    """U(s, o) of the torch target network, o the envs' current options."""
+def _target_u(agent, obs, env_index=None):
+    """U(s, o) of the torch target network, o the current options of the envs ``env_index``
+    (default: all)."""
     with torch.no_grad():
         out = agent.target_net(obs)
-    option = torch.from_numpy(agent.options.previous)
+    previous = agent.options.previous
+    option = torch.from_numpy(previous if env_index is None else previous[env_index])
     rows = torch.arange(option.numel())
     beta = out.beta[rows, option]
     return (1 - beta) * out.values[rows, option] + beta * out.values.max(-1).values
@@ -643,6 +645,9 @@ def test_option_critic_bootstrap_follows_every_sync_and_a_load(tmp_path):
     agent.options.previous[0] = 2
     before = agent._state_value(obs, np.arange(1))
     torch.testing.assert_close(before, _target_u(agent, obs))
+    both = torch.cat([obs, -3 * obs])  # two states (of one env): each row's own max over Q_O
+    index = np.zeros(2, dtype=np.int64)
+    torch.testing.assert_close(agent._state_value(both, index), _target_u(agent, both, index))
     agent.learn(4, reset_num_timesteps=False)  # synced
     agent.options.previous[0] = 2
     after = agent._state_value(obs, np.arange(1))

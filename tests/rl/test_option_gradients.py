@@ -152,6 +152,52 @@ def test_option_critic(activation, size, num_options):
     _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
 
 
+def _saturate(agent):
+    """β = 1 for option 0 and β = 0 for option 1 exactly, and π_O(2 | s) below float32's
+    smallest normal: where the losses' clamps hold, no inf or NaN of 1/β, 1/(1 − β) or 1/π̂
+    may leak into the gradient."""
+    with torch.no_grad():
+        agent.net.beta_bias[0] += 60.0
+        agent.net.beta_bias[1] -= 800.0
+        agent.net.option_head.bias[2] -= 200.0
+    obs = torch.randn(9, OBS, dtype=torch.float64)
+    out = agent.net(obs)
+    assert (out.beta[:, 0] == 1).all() and (out.beta[:, 1] == 0).all()
+    assert (out.option_logits.softmax(-1)[:, 2] < torch.finfo(torch.float32).tiny).all()
+
+
+def test_ahp_where_terminations_saturate():
+    agent = _agent(AHP)
+    _saturate(agent)
+
+    def joint(batch):
+        with torch.no_grad():
+            out = agent.net(batch["obs"])
+            return agent._joint_log_prob(
+                out, batch["prev_option"], batch["option"], batch["termination"], batch["action"]
+            )[0]
+
+    batch = _minibatch(agent, size=64, log_prob_of=joint)
+    _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
+
+
+def test_dac_high_where_the_mixture_vanishes():
+    agent = _agent(DAC, option_entropy_coef=0.05)
+    _saturate(agent)
+    tiny = torch.finfo(torch.float32).tiny
+
+    def high(batch):
+        with torch.no_grad():
+            out = agent.net(batch["obs"])
+            mixture = agent._mixture(out, batch["prev_option"])
+            chosen = mixture[torch.arange(mixture.shape[0]), batch["option"]]
+            return chosen.clamp(min=tiny).log()
+
+    batch = _minibatch(agent, size=64, log_prob_of=high)
+    assert (batch["option"] == 2).any()
+    _check(agent, agent._high_loss, agent._analytic_high_loss, batch)
+
+
 def test_the_forward_pass_is_the_modules():
     agent = _agent(PPOC)
     obs = torch.randn(9, OBS, dtype=torch.float64)
