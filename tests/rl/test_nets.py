@@ -137,12 +137,14 @@ def test_unknown_activation_is_refused_by_the_networks():
 
 
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
-@pytest.mark.parametrize(("batch", "value_outputs"), [(1, 4), (3, 5)])
-def test_option_sampler_agrees_with_the_module(activation, batch, value_outputs):
+@pytest.mark.parametrize(("batch", "value_outputs", "actions"), [(1, 4, 3), (3, 5, 6), (2, 4, 6)])
+def test_option_sampler_agrees_with_the_module(activation, batch, value_outputs, actions):
+    """The heads share one product whose width is the widest head's: actions wider than the
+    options (HalfCheetah's 6 against 4) or the values."""
     from seqpgm.rl.option_nets import OptionNet, option_sampler
 
     torch.manual_seed(0)
-    net = OptionNet(7, 3, 4, (16, 8), activation, value_outputs)
+    net = OptionNet(7, actions, 4, (16, 8), activation, value_outputs)
     with torch.no_grad():  # away from the small initial heads, so that every head matters
         for p in net.parameters():
             p.add_(0.3 * torch.randn_like(p))

@@ -195,11 +195,14 @@ class OptionGradientPlan:
             self._rows = torch.arange(n)
         return self._rows
 
-    @torch.no_grad()
     def forward(self, obs: torch.Tensor, actions: bool = True) -> OptionForward:
         """``OptionNet.forward`` with the same operations, keeping the body activations;
         ``actions=False`` leaves out the M action bodies (a loss that reads no action: DAC's
         high MDP), which are the first bodies."""
+        with torch.no_grad():  # (a context, not a decorator: mutmut skips decorated functions)
+            return self._forward(obs, actions)
+
+    def _forward(self, obs: torch.Tensor, actions: bool) -> OptionForward:
         activation = torch.tanh if self.tanh else torch.relu
         m = self.num_options
         first = 0 if actions else m
@@ -222,7 +225,6 @@ class OptionGradientPlan:
             values=torch.addmm(self.value_bias, h[m + 1], self.value_weight.T),
         )
 
-    @torch.no_grad()
     def backward(
         self,
         forward: OptionForward,
@@ -249,6 +251,19 @@ class OptionGradientPlan:
         d_values : Tensor, shape (B, value_outputs), optional
             A missing output gradient is zero.
         """
+        with torch.no_grad():
+            self._backward(forward, option, d_mean, d_std, d_beta, d_logits, d_values)
+
+    def _backward(
+        self,
+        forward: OptionForward,
+        option: torch.Tensor | None,
+        d_mean: torch.Tensor | None,
+        d_std: torch.Tensor | None,
+        d_beta: torch.Tensor | None,
+        d_logits: torch.Tensor | None,
+        d_values: torch.Tensor | None,
+    ) -> None:
         m, hidden = self.num_options, forward.hidden
         top = hidden[-1]
         first = 0 if forward.mean is not None else m  # the first body that ran
