@@ -8,6 +8,9 @@ from seqpgm.rl.algos._option_gradients import OptionGradientPlan
 from seqpgm.rl.option_nets import OptionNet
 from tests.rl.chain import CHAIN
 
+# a warning here is a shape bug (e.g. an ``out=`` tensor torch had to resize)
+pytestmark = pytest.mark.filterwarnings("error")
+
 M = 4  # options; the start token is M
 OBS, ACT = 6, 3
 
@@ -208,6 +211,61 @@ def test_the_forward_pass_is_the_modules():
     assert torch.equal(out.option_logits, expected.option_logits)
     assert torch.equal(out.values, expected.values)
     assert torch.equal(out.std, expected.std)
+
+
+@pytest.mark.parametrize(
+    ("actions", "outputs"),
+    [
+        (True, ("mean", "std", "beta", "option_logits", "values")),
+        (True, ("beta", "values")),  # a full pass whose loss reads no action
+        (True, ("mean", "option_logits")),
+        (False, ("beta", "option_logits", "values")),
+        (False, ("std",)),
+    ],
+)
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_the_backward_pass_is_autograds_for_any_output_gradients(actions, outputs, activation):
+    """Random gradients on some of the network's outputs: the plan writes autograd's
+    gradient of Σ output·gradient into every parameter, zeros where no output reads it."""
+    agent = _agent(PPOC, activation, (16, 8, 8))
+    g = torch.Generator().manual_seed(4)
+    obs = torch.randn(12, OBS, generator=g, dtype=torch.float64)
+    option = torch.randint(0, M, (12,), generator=g)
+    rows = torch.arange(12)
+    expected_out = agent.net(obs)
+    shapes = {
+        "mean": (12, ACT),  # at each row's option
+        "std": (M, ACT),
+        "beta": (12, M),
+        "option_logits": (12, M),
+        "values": (12, agent.net.value_outputs),
+    }
+    grads = {k: torch.randn(shapes[k], generator=g, dtype=torch.float64) for k in outputs}
+    read = {
+        "mean": expected_out.mean[rows, option],
+        "std": expected_out.std,
+        "beta": expected_out.beta,
+        "option_logits": expected_out.option_logits,
+        "values": expected_out.values,
+    }
+    agent.net.zero_grad(set_to_none=False)
+    sum(((read[k] * grads[k]).sum() for k in outputs), torch.zeros(())).backward()
+    expected = [p.grad.clone() for p in agent.net.parameters()]
+    for p in agent.net.parameters():
+        p.grad.fill_(float("nan"))
+    plan = OptionGradientPlan(agent.net)
+    plan.backward(
+        plan.forward(obs, actions=actions),
+        option=option,
+        d_mean=grads.get("mean"),
+        d_std=grads.get("std"),
+        d_beta=grads.get("beta"),
+        d_logits=grads.get("option_logits"),
+        d_values=grads.get("values"),
+    )
+    for (name, p), want in zip(agent.net.named_parameters(), expected, strict=True):
+        assert p.grad.shape == p.shape, name
+        torch.testing.assert_close(p.grad, want, rtol=1e-9, atol=1e-12, msg=name)
 
 
 def test_a_pass_without_the_action_bodies_gives_the_other_outputs():
