@@ -101,6 +101,31 @@ def _gaussian_old_log_prob(agent):
     return log_prob
 
 
+def _ahp_old_log_prob(agent):
+    def joint(batch):
+        with torch.no_grad():
+            out = agent.net(batch["obs"])
+            return agent._joint_log_prob(
+                out, batch["prev_option"], batch["option"], batch["termination"], batch["action"]
+            )[0]
+
+    return joint
+
+
+def _dac_high_old_log_prob(agent):
+    """log π̂(o | s, o⁻), clamped at float32's tiny as the loss clamps it."""
+    tiny = torch.finfo(torch.float32).tiny
+
+    def high(batch):
+        with torch.no_grad():
+            out = agent.net(batch["obs"])
+            mixture = agent._mixture(out, batch["prev_option"])
+            chosen = mixture[torch.arange(mixture.shape[0]), batch["option"]]
+            return chosen.clamp(min=tiny).log()
+
+    return high
+
+
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
 @pytest.mark.parametrize(("hidden", "num_options"), [((16, 8), M), ((12,), 2), ((8, 8, 8), 1)])
 def test_ppoc(activation, hidden, num_options):
@@ -115,14 +140,7 @@ def test_ppoc(activation, hidden, num_options):
 def test_ahp(activation, num_options):
     agent = _agent(AHP, activation, num_options=num_options, entropy_coef=0.03)
 
-    def joint(batch):
-        with torch.no_grad():
-            out = agent.net(batch["obs"])
-            return agent._joint_log_prob(
-                out, batch["prev_option"], batch["option"], batch["termination"], batch["action"]
-            )[0]
-
-    batch = _minibatch(agent, log_prob_of=joint)
+    batch = _minibatch(agent, log_prob_of=_ahp_old_log_prob(agent))
     _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
 
 
@@ -130,13 +148,7 @@ def test_ahp(activation, num_options):
 def test_dac_high(activation, num_options):
     agent = _agent(DAC, activation, num_options=num_options, option_entropy_coef=0.05)
 
-    def high(batch):
-        with torch.no_grad():
-            out = agent.net(batch["obs"])
-            mixture = agent._mixture(out, batch["prev_option"])
-            return mixture[torch.arange(mixture.shape[0]), batch["option"]].log()
-
-    batch = _minibatch(agent, log_prob_of=high)
+    batch = _minibatch(agent, log_prob_of=_dac_high_old_log_prob(agent))
     _check(agent, agent._high_loss, agent._analytic_high_loss, batch)
 
 
@@ -173,30 +185,14 @@ def test_ahp_where_terminations_saturate():
     agent = _agent(AHP)
     _saturate(agent)
 
-    def joint(batch):
-        with torch.no_grad():
-            out = agent.net(batch["obs"])
-            return agent._joint_log_prob(
-                out, batch["prev_option"], batch["option"], batch["termination"], batch["action"]
-            )[0]
-
-    batch = _minibatch(agent, size=64, log_prob_of=joint)
+    batch = _minibatch(agent, size=64, log_prob_of=_ahp_old_log_prob(agent))
     _check(agent, agent._minibatch_loss, agent._analytic_loss, batch)
 
 
 def test_dac_high_where_the_mixture_vanishes():
     agent = _agent(DAC, option_entropy_coef=0.05)
     _saturate(agent)
-    tiny = torch.finfo(torch.float32).tiny
-
-    def high(batch):
-        with torch.no_grad():
-            out = agent.net(batch["obs"])
-            mixture = agent._mixture(out, batch["prev_option"])
-            chosen = mixture[torch.arange(mixture.shape[0]), batch["option"]]
-            return chosen.clamp(min=tiny).log()
-
-    batch = _minibatch(agent, size=64, log_prob_of=high)
+    batch = _minibatch(agent, size=64, log_prob_of=_dac_high_old_log_prob(agent))
     assert (batch["option"] == 2).any()
     _check(agent, agent._high_loss, agent._analytic_high_loss, batch)
 
