@@ -160,8 +160,8 @@ class OptionBaseline(HierarchicalAlgorithm):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.net(obs)
         rows = torch.arange(obs.shape[0])
-        at_start = previous == self.options.start_token
-        beta = out.beta[rows, previous.clamp(max=self.config.num_options - 1)]
+        at_start, index = self._previous(previous)
+        beta = out.beta[rows, index]
         if deterministic:  # the more likely outcome of the termination, then of the choice
             ends = at_start | (beta > 0.5)
         else:
@@ -198,11 +198,17 @@ class OptionBaseline(HierarchicalAlgorithm):
 
         return step
 
+    def _previous(self, previous: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(at_start, index) of rows with previous options ``previous`` (B,): where o⁻ is the
+        start token, and o⁻ as a column of the option outputs (any column at a start)."""
+        at_start = previous == self.options.start_token
+        return at_start, previous.clamp(max=self.config.num_options - 1)
+
     def _mixture(self, out: OptionOutputs, previous: torch.Tensor) -> torch.Tensor:
         """π̂(· | s, o⁻) (eq. 2.6) for rows with previous options ``previous`` (B,)."""
         rows = torch.arange(previous.shape[0])
-        at_start = previous == self.options.start_token
-        beta = out.beta[rows, previous.clamp(max=self.config.num_options - 1)]
+        at_start, index = self._previous(previous)
+        beta = out.beta[rows, index]
         return mixture_probabilities(beta, out.option_logits.softmax(-1), previous, at_start)
 
     def _mixture_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:

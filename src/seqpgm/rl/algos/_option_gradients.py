@@ -63,6 +63,7 @@ class GaussianTerms:
     d_mean: torch.Tensor  # (B, A): d log π / d mean
     d_std: torch.Tensor  # (B, A): d log π / d std
     std: torch.Tensor  # (B, A): the row's option's std
+    log_std: torch.Tensor  # (B, A)
 
 
 def gaussian_terms(
@@ -75,8 +76,9 @@ def gaussian_terms(
     std = forward.std[option]
     var = std * std
     diff = action - mean
-    log_prob = (-(diff * diff) / (2 * var) - std.log() - HALF_LOG_2PI).sum(-1)
-    return GaussianTerms(log_prob, diff / var, diff * diff / (var * std) - 1.0 / std, std)
+    square, log_std = diff * diff, std.log()
+    log_prob = (-square / (2 * var) - log_std - HALF_LOG_2PI).sum(-1)
+    return GaussianTerms(log_prob, diff / var, square / (var * std) - 1.0 / std, std, log_std)
 
 
 def gaussian_entropy_terms(
@@ -89,7 +91,7 @@ def gaussian_entropy_terms(
     """The Gaussian entropy of the rows' options (mean over rows), and dLoss/dstd (M, A) of a
     loss holding ``Σ_rows d_log_prob·log π(a | s, o)`` and ``−entropy_coef·entropy``."""
     n = option.shape[0]
-    entropy = (0.5 + HALF_LOG_2PI + terms.std.log()).sum(-1).mean()
+    entropy = (0.5 + HALF_LOG_2PI + terms.log_std).sum(-1).mean()
     d_std_rows = d_log_prob[:, None] * terms.d_std - (entropy_coef / n) / terms.std
     return entropy, torch.zeros_like(forward.std).index_add_(0, option, d_std_rows)
 

@@ -57,8 +57,8 @@ class AHP(OptionBaseline):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """log p(b, o, a | s, o⁻) and the std of each row's option."""
         rows = torch.arange(option.numel())
-        at_start = prev == self.options.start_token
-        beta = out.beta[rows, prev.clamp(max=self.config.num_options - 1)]
+        at_start, prev_index = self._previous(prev)
+        beta = out.beta[rows, prev_index]
         std = out.std[option]
         action_log_prob = gaussian_log_prob(action, out.mean[rows, option], std)
         log_probs = out.option_logits.log_softmax(-1)
@@ -117,8 +117,7 @@ class AHP(OptionBaseline):
         prev, option, b = minibatch["prev_option"], minibatch["option"], minibatch["termination"]
         n = option.numel()
         rows = plan.rows(n)
-        at_start = prev == self.options.start_token
-        prev_index = prev.clamp(max=c.num_options - 1)
+        at_start, prev_index = self._previous(prev)
         gaussian = gaussian_terms(out, option, rows, minibatch["action"])
         option_log_probs = out.option_logits.log_softmax(-1)
         beta = out.beta[rows, prev_index]

@@ -168,8 +168,7 @@ class DAC(OptionBaseline):
         option, prev = minibatch["option"], minibatch["prev_option"]
         n = option.numel()
         rows = plan.rows(n)
-        at_start = prev == self.options.start_token
-        prev_index = prev.clamp(max=c.num_options - 1)
+        at_start, prev_index = self._previous(prev)
         probs = out.option_logits.softmax(-1)
         beta = out.beta[rows, prev_index]
         mixture = mixture_probabilities(beta, probs, prev, at_start)

@@ -183,8 +183,7 @@ class OptionCritic(OptionBaseline):
         log_prob = gaussian_log_prob(minibatch["action"], out.mean[rows, option], std)
         entropy = gaussian_entropy(std).mean()
         policy_loss = -(log_prob * (target - q_option).detach()).mean()
-        at_start = prev == self.options.start_token
-        prev_index = prev.clamp(max=c.num_options - 1)
+        at_start, prev_index = self._previous(prev)
         term_advantage = q[rows, prev_index] - self._greedy_value(q) + c.termination_reg
         term_loss = termination_loss(out.beta[rows, prev_index], term_advantage, at_start)
         value_loss = (q_option - target).pow(2).mean()
@@ -208,8 +207,7 @@ class OptionCritic(OptionBaseline):
         policy_loss = -(gaussian.log_prob * advantage).mean()
         d_log_prob = advantage / -n
         entropy, d_std = gaussian_entropy_terms(out, gaussian, option, d_log_prob, c.entropy_coef)
-        at_start = prev == self.options.start_token
-        prev_index = prev.clamp(max=c.num_options - 1)
+        at_start, prev_index = self._previous(prev)
         term_advantage = q[rows, prev_index] - self._greedy_value(q) + c.termination_reg
         term_loss, d_beta = termination_terms(out, rows, prev_index, term_advantage, at_start)
         value_loss, d_values = value_terms(q, rows, option, target, c.value_coef)

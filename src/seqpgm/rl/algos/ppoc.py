@@ -104,8 +104,7 @@ class PPOC(OptionBaseline):
         option_loss = -(option_log_probs[rows, option] * advantage).mean()
         option_entropy = -(option_probs * option_log_probs).sum(-1).mean()
         q = out.values
-        at_start = prev == self.options.start_token
-        prev_index = prev.clamp(max=c.num_options - 1)
+        at_start, prev_index = self._previous(prev)
         baseline = (option_probs * q).sum(-1)
         term_advantage = q[rows, prev_index] - baseline + c.termination_reg
         term_loss = termination_loss(out.beta[rows, prev_index], term_advantage, at_start)
@@ -156,8 +155,7 @@ class PPOC(OptionBaseline):
             * (option_log_probs + option_entropy_rows[:, None])
         )
         q = out.values
-        at_start = prev == self.options.start_token
-        prev_index = prev.clamp(max=c.num_options - 1)
+        at_start, prev_index = self._previous(prev)
         term_advantage = q[rows, prev_index] - (option_probs * q).sum(-1) + c.termination_reg
         term_loss, d_beta = termination_terms(out, rows, prev_index, term_advantage, at_start)
         value_loss, d_values = value_terms(q, rows, option, minibatch["return"], c.value_coef)
