@@ -44,7 +44,8 @@ MUTANTS := 'seqpgm.rl.losses.*' 'seqpgm.rl.normalize.*' \
 	'seqpgm.rl.algos.sa.xǁSkillActionǁ_complete_rollout__mutmut_*' 'seqpgm.rl.algos.options.*' \
 	'seqpgm.rl.option_losses.*' 'seqpgm.rl.algos._option_baseline.*' 'seqpgm.rl.algos.oc.*' \
 	'seqpgm.rl.algos.ppoc.*' 'seqpgm.rl.algos.ahp.*' 'seqpgm.rl.algos.dac.*' \
-	'seqpgm.rl.algos._option_gradients.*' 'seqpgm.rl.option_nets.*' \
+	'seqpgm.rl.algos._option_gradients.*' 'seqpgm.rl.algos._backward.*' \
+	'seqpgm.rl.option_nets.*' \
 	'seqpgm.mrf.envelope.*' 'seqpgm.market.metrics.*' 'seqpgm.market.data.samples.*' \
 	'seqpgm.market.end_to_end.*'
 mutation: install
