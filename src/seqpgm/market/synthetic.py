@@ -3,8 +3,13 @@
 The CSI data of chapter 5 is not public. This generator plants the structure the MRF head of
 §5.2.2 is meant to exploit, so that a model that knows the sectors can be shown to win:
 
-* every sector s has a latent factor f_s, an AR(1) process (coefficient ``phi``) driven by
-  Gaussian news and by rare sector-wide shocks;
+* every sector s has a latent factor f_s, an AR(1) process driven by Gaussian news and by
+  rare sector-wide shocks, whose coefficient and volatility switch with the sector's
+  *volatility regime*: calm (coefficient ``phi`` > 0, momentum, std ``sector_vol``) or
+  volatile (coefficient ``volatile_phi`` < 0, reversal, std ``volatile_ratio · sector_vol``),
+  a two-state Markov chain with mean durations ``calm_bars`` and ``volatile_bars``. So the
+  size of the recent moves, which MMPL's DARNN_volat regresses (§5.2.1), tells which way
+  the next move is likely to go (``volatile_bars=None``: one calm regime throughout);
 * stock i of sector s has the log-return ``r_i(t) = γ_i m(t) + β_i f_s(t − d_i) + ε_i(t)``:
   a market factor m, its sector's factor *delayed by d_i minutes*, and idiosyncratic noise.
   Leaders (the highest index weights of their sector) have d_i = 0; the laggards 1 … max_delay,
@@ -18,8 +23,9 @@ The CSI data of chapter 5 is not public. This generator plants the structure the
   per-symbol z-scores of price levels (§5.3) are not dominated by a weeks-long random walk.
 
 So a laggard's next move is partly known from its leaders' last moves (d_i ≥ 1), while its own
-history predicts it only through the autocorrelation phi of the sector factor: a linear model
-of one stock's window reaches about 58 % on the binary label, a sector-aware predictor more.
+history predicts it only through the autocorrelation of the sector factor, whose sign depends
+on the regime: a model of one stock's window must tell the regimes apart to use it, and a
+sector-aware predictor does better still.
 """
 
 from __future__ import annotations
@@ -62,7 +68,12 @@ class PlantedStructure:
     leaders : dict of str to tuple of str
         Leading symbols per sector.
     phi : float
-        AR(1) coefficient of the sector factors.
+        AR(1) coefficient of the sector factors in the calm regime.
+    volatile_phi : float
+        Their coefficient in the volatile regime.
+    volatile : ndarray of bool, shape (T, N)
+        Whether the regime of the sector factor that bar t of symbol i reads (its sector's,
+        d_i bars earlier) is the volatile one.
     """
 
     symbols: tuple[str, ...]
@@ -72,9 +83,11 @@ class PlantedStructure:
     beta: NDArray[np.float64]
     leaders: dict[str, tuple[str, ...]]
     phi: float
+    volatile_phi: float
+    volatile: NDArray[np.bool_]
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain lists, for JSON."""
+        """Plain lists, for JSON (the regimes as each symbol's share of volatile bars)."""
         return {
             "symbols": list(self.symbols),
             "sector": list(self.sector),
@@ -83,6 +96,8 @@ class PlantedStructure:
             "beta": self.beta.tolist(),
             "leaders": {k: list(v) for k, v in self.leaders.items()},
             "phi": self.phi,
+            "volatile_phi": self.volatile_phi,
+            "volatile_share": self.volatile.mean(axis=0).tolist(),
         }
 
 
@@ -119,6 +134,39 @@ def _within_sector_shares(
     return values / np.bincount(sector_of, values)[sector_of]
 
 
+def _regimes(
+    rng: np.random.Generator, steps: int, n_sectors: int, calm_bars: float, volatile_bars: float
+) -> NDArray[np.bool_]:
+    """(steps, n_sectors): whether each sector is in its volatile regime at each step.
+
+    Each sector alternates calm and volatile spells of geometric lengths with means
+    ``calm_bars`` and ``volatile_bars``, starting in a regime drawn from the stationary shares.
+    """
+    volatile = np.zeros((steps, n_sectors), dtype=bool)
+    mean_length = np.array([calm_bars, volatile_bars])
+    for sector in range(n_sectors):
+        state = int(rng.random() < volatile_bars / (calm_bars + volatile_bars))
+        t = 0
+        while t < steps:
+            length = int(rng.geometric(1.0 / mean_length[state]))
+            volatile[t : t + length, sector] = bool(state)
+            t += length
+            state = 1 - state
+    return volatile
+
+
+def _switching_ar1(
+    coefficient: NDArray[np.float64], news: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """f(t) = coefficient(t) f(t − 1) + news(t), f(−1) = 0, column by column."""
+    factor = np.empty_like(news)
+    previous = np.zeros(news.shape[1])
+    for t in range(news.shape[0]):
+        previous = coefficient[t] * previous + news[t]
+        factor[t] = previous
+    return factor
+
+
 def _timestamps(days: int, bars_per_day: int, start: str) -> NDArray[np.datetime64]:
     """Bar end times: CSI sessions 09:31-11:30 and 13:01-15:00 (daily bars: the date)."""
     dates = pd.bdate_range(start, periods=days)
@@ -148,6 +196,10 @@ def synthesize(
     max_delay: int = 3,
     tick: float = 0.01,
     halflife: float | None = 240.0,
+    volatile_phi: float = -0.5,
+    volatile_ratio: float = 3.0,
+    calm_bars: float = 180.0,
+    volatile_bars: float | None = 60.0,
     shuffle_sectors: int | None = None,
 ) -> SyntheticMarket:
     """Generate minute bars of ``n_sectors × stocks_per_sector`` stocks over ``days`` days.
@@ -165,10 +217,10 @@ def synthesize(
     start : str
         First trading day.
     phi : float
-        AR(1) coefficient of the sector factors, in [0, 1).
+        AR(1) coefficient of the sector factors in the calm regime, in [0, 1): momentum.
     sector_vol, market_vol, noise_vol : float
-        Per-bar standard deviations of the sector factor (stationary), the market factor and
-        the idiosyncratic noise, in log-return units.
+        Per-bar standard deviations of the sector factor (stationary, calm regime), the market
+        factor and the idiosyncratic noise, in log-return units.
     shocks_per_day : float
         Expected sector-wide shocks per sector per day; each adds N(0, shock_vol²) to f_s.
     flat_prob : float
@@ -180,6 +232,15 @@ def synthesize(
     halflife : float or None
         Half-life in bars of the pull of each log price back to its start (None: no pull, a
         pure random walk).
+    volatile_phi : float
+        AR(1) coefficient of the sector factors in the volatile regime, in (−1, 0]: reversal.
+    volatile_ratio : float
+        Stationary std of the sector factor in the volatile regime over that in the calm one
+        (≥ 1).
+    calm_bars, volatile_bars : float or None
+        Mean durations in bars of the two regimes of each sector (geometric; ≥ 1). None for
+        ``volatile_bars``: no volatile regime; the market is then, bit for bit, that of the
+        same arguments without regimes.
     shuffle_sectors : int or None
         None: ``sectors`` holds the planted sectors. An int: the control of a sector model,
         ``sectors`` holds the sector labels permuted across the symbols with this seed (each
@@ -201,6 +262,13 @@ def synthesize(
         raise InputError(f"phi must lie in [0, 1), got {phi}")
     if not 0.0 <= flat_prob < 1.0:
         raise InputError(f"flat_prob must lie in [0, 1), got {flat_prob}")
+    if not -1.0 < volatile_phi <= 0.0:
+        raise InputError(f"volatile_phi must lie in (-1, 0], got {volatile_phi}")
+    if not volatile_ratio >= 1.0:
+        raise InputError(f"volatile_ratio must be at least 1, got {volatile_ratio}")
+    for name, bars in (("calm_bars", calm_bars), ("volatile_bars", volatile_bars)):
+        if bars is not None and not bars >= 1.0:
+            raise InputError(f"{name} must be at least 1 (bars), got {bars}")
     rng = np.random.default_rng(seed)
     n_stocks = n_sectors * stocks_per_sector
     n_bars = days * bars_per_day
@@ -219,12 +287,24 @@ def synthesize(
 
     # Sector factors, with max_delay extra leading bars so every laggard has a delayed value.
     steps = n_bars + max_delay
-    news = rng.normal(0.0, sector_vol * np.sqrt(1.0 - phi**2), (steps, n_sectors))
+    innovation = rng.standard_normal((steps, n_sectors))
     shocks = rng.random((steps, n_sectors)) < shocks_per_day / bars_per_day
-    news += shocks * rng.normal(0.0, shock_vol, (steps, n_sectors))
-    factor = lfilter([1.0], [1.0, -phi], news, axis=0)
+    shock = shocks * rng.normal(0.0, shock_vol, (steps, n_sectors))
+    if volatile_bars is None:
+        volatile = np.zeros((steps, n_sectors), dtype=bool)
+        news = sector_vol * np.sqrt(1.0 - phi**2) * innovation + shock
+        factor = lfilter([1.0], [1.0, -phi], news, axis=0)
+    else:
+        # A stream of its own, so that the other draws are those of the market without regimes.
+        regime_rng = np.random.default_rng([seed, 1])
+        volatile = _regimes(regime_rng, steps, n_sectors, calm_bars, volatile_bars)
+        coefficient = np.where(volatile, volatile_phi, phi)
+        vol = np.where(volatile, volatile_ratio * sector_vol, sector_vol)
+        news = vol * np.sqrt(1.0 - coefficient**2) * innovation + shock
+        factor = _switching_ar1(coefficient, news)
     rows = np.arange(n_bars)[:, None] + max_delay - delay[None, :]
     sector_move = factor[rows, sector_of[None, :]]  # (T, N): f_s(t − d_i)
+    volatile_read = volatile[rows, sector_of[None, :]]
     market = rng.normal(0.0, market_vol, (n_bars, 1))
     noise = rng.normal(0.0, noise_vol, (n_bars, n_stocks))
     log_return = gamma * market + beta * sector_move + noise
@@ -301,6 +381,8 @@ def synthesize(
             for i, name in enumerate(sector_names)
         },
         phi=float(phi),
+        volatile_phi=float(volatile_phi) if volatile_bars is not None else float(phi),
+        volatile=volatile_read,
     )
     return SyntheticMarket(bars, sectors, structure)
 
