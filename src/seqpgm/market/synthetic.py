@@ -4,12 +4,14 @@ The CSI data of chapter 5 is not public. This generator plants the structure the
 §5.2.2 is meant to exploit, so that a model that knows the sectors can be shown to win:
 
 * every sector s has a latent factor f_s, an AR(1) process driven by Gaussian news and by
-  rare sector-wide shocks, whose coefficient and volatility switch with the sector's
-  *volatility regime*: calm (coefficient ``phi`` > 0, momentum, std ``sector_vol``) or
-  volatile (coefficient ``volatile_phi`` < 0, reversal, std ``volatile_ratio · sector_vol``),
-  a two-state Markov chain with mean durations ``calm_bars`` and ``volatile_bars``. So the
-  size of the recent moves, which MMPL's DARNN_volat regresses (§5.2.1), tells which way
-  the next move is likely to go (``volatile_bars=None``: one calm regime throughout);
+  rare sector-wide shocks, whose coefficient, volatility and mean switch with the sector's
+  *volatility regime*, a two-state Markov chain with mean durations ``calm_bars`` and
+  ``volatile_bars``: calm (coefficient ``phi``: momentum; std ``sector_vol``) or volatile
+  (coefficient ``volatile_phi``, by default none; std ``volatile_ratio`` times larger; mean
+  ``volatile_drift`` of that std, by default negative: prices fall when volatility is high,
+  as in real markets), the calm mean set so that the long-run mean is zero. So the size of
+  the recent moves, which MMPL's DARNN_volat regresses (§5.2.1), tells whether the last
+  moves will go on or the price will drift down (``volatile_bars=None``: one calm regime);
 * stock i of sector s has the log-return ``r_i(t) = γ_i m(t) + β_i f_s(t − d_i) + ε_i(t)``:
   a market factor m, its sector's factor *delayed by d_i minutes*, and idiosyncratic noise.
   Leaders (the highest index weights of their sector) have d_i = 0; the laggards 1 … max_delay,
@@ -23,9 +25,9 @@ The CSI data of chapter 5 is not public. This generator plants the structure the
   per-symbol z-scores of price levels (§5.3) are not dominated by a weeks-long random walk.
 
 So a laggard's next move is partly known from its leaders' last moves (d_i ≥ 1), while its own
-history predicts it only through the autocorrelation of the sector factor, whose sign depends
-on the regime: a model of one stock's window must tell the regimes apart to use it, and a
-sector-aware predictor does better still.
+history predicts it through the momentum of the sector factor in calm spells and its drift
+in volatile ones: a model of one stock's window must tell the regimes apart to use both, and
+a sector-aware predictor does better still.
 """
 
 from __future__ import annotations
@@ -71,6 +73,8 @@ class PlantedStructure:
         AR(1) coefficient of the sector factors in the calm regime.
     volatile_phi : float
         Their coefficient in the volatile regime.
+    drift : ndarray, shape (2,)
+        Per-bar mean of the sector factors in the calm and in the volatile regime.
     volatile : ndarray of bool, shape (T, N)
         Whether the regime of the sector factor that bar t of symbol i reads (its sector's,
         d_i bars earlier) is the volatile one.
@@ -84,6 +88,7 @@ class PlantedStructure:
     leaders: dict[str, tuple[str, ...]]
     phi: float
     volatile_phi: float
+    drift: NDArray[np.float64]
     volatile: NDArray[np.bool_]
 
     def to_dict(self) -> dict[str, Any]:
@@ -97,6 +102,7 @@ class PlantedStructure:
             "leaders": {k: list(v) for k, v in self.leaders.items()},
             "phi": self.phi,
             "volatile_phi": self.volatile_phi,
+            "drift": self.drift.tolist(),
             "volatile_share": self.volatile.mean(axis=0).tolist(),
         }
 
@@ -196,8 +202,9 @@ def synthesize(
     max_delay: int = 3,
     tick: float = 0.01,
     halflife: float | None = 240.0,
-    volatile_phi: float = -0.5,
+    volatile_phi: float = 0.0,
     volatile_ratio: float = 3.0,
+    volatile_drift: float = -0.3,
     calm_bars: float = 180.0,
     volatile_bars: float | None = 60.0,
     shuffle_sectors: int | None = None,
@@ -217,7 +224,8 @@ def synthesize(
     start : str
         First trading day.
     phi : float
-        AR(1) coefficient of the sector factors in the calm regime, in [0, 1): momentum.
+        AR(1) coefficient of the sector factors in the calm regime, in (−1, 1): momentum
+        where positive.
     sector_vol, market_vol, noise_vol : float
         Per-bar standard deviations of the sector factor (stationary, calm regime), the market
         factor and the idiosyncratic noise, in log-return units.
@@ -233,10 +241,13 @@ def synthesize(
         Half-life in bars of the pull of each log price back to its start (None: no pull, a
         pure random walk).
     volatile_phi : float
-        AR(1) coefficient of the sector factors in the volatile regime, in (−1, 0]: reversal.
+        AR(1) coefficient of the sector factors in the volatile regime, in (−1, 1).
     volatile_ratio : float
         Stationary std of the sector factor in the volatile regime over that in the calm one
         (≥ 1).
+    volatile_drift : float
+        Mean of the sector factor in the volatile regime, in units of its std there; the calm
+        regime gets the mean that makes the long-run mean zero.
     calm_bars, volatile_bars : float or None
         Mean durations in bars of the two regimes of each sector (geometric; ≥ 1). None for
         ``volatile_bars``: no volatile regime; the market is then, bit for bit, that of the
@@ -258,12 +269,14 @@ def synthesize(
     _check_count(max_delay, "max_delay", 1)
     if shuffle_sectors is not None:
         _check_count(shuffle_sectors, "shuffle_sectors", 0)
-    if not 0.0 <= phi < 1.0:
-        raise InputError(f"phi must lie in [0, 1), got {phi}")
+    if not -1.0 < phi < 1.0:
+        raise InputError(f"phi must lie in (-1, 1), got {phi}")
     if not 0.0 <= flat_prob < 1.0:
         raise InputError(f"flat_prob must lie in [0, 1), got {flat_prob}")
-    if not -1.0 < volatile_phi <= 0.0:
-        raise InputError(f"volatile_phi must lie in (-1, 0], got {volatile_phi}")
+    if not -1.0 < volatile_phi < 1.0:
+        raise InputError(f"volatile_phi must lie in (-1, 1), got {volatile_phi}")
+    if not np.isfinite(volatile_drift):
+        raise InputError(f"volatile_drift must be a finite number, got {volatile_drift}")
     if not volatile_ratio >= 1.0:
         raise InputError(f"volatile_ratio must be at least 1, got {volatile_ratio}")
     for name, bars in (("calm_bars", calm_bars), ("volatile_bars", volatile_bars)):
@@ -292,6 +305,7 @@ def synthesize(
     shock = shocks * rng.normal(0.0, shock_vol, (steps, n_sectors))
     if volatile_bars is None:
         volatile = np.zeros((steps, n_sectors), dtype=bool)
+        drift = np.zeros(2)
         news = sector_vol * np.sqrt(1.0 - phi**2) * innovation + shock
         factor = lfilter([1.0], [1.0, -phi], news, axis=0)
     else:
@@ -300,7 +314,12 @@ def synthesize(
         volatile = _regimes(regime_rng, steps, n_sectors, calm_bars, volatile_bars)
         coefficient = np.where(volatile, volatile_phi, phi)
         vol = np.where(volatile, volatile_ratio * sector_vol, sector_vol)
-        news = vol * np.sqrt(1.0 - coefficient**2) * innovation + shock
+        volatile_mean = volatile_drift * volatile_ratio * sector_vol
+        drift = np.array([-volatile_mean * volatile_bars / calm_bars, volatile_mean])
+        level = drift[volatile.astype(np.int64)]
+        # (1 − φ) times the regime's mean in the news: the AR(1)'s level is that mean
+        news = vol * np.sqrt(1.0 - coefficient**2) * innovation + (1.0 - coefficient) * level
+        news += shock
         factor = _switching_ar1(coefficient, news)
     rows = np.arange(n_bars)[:, None] + max_delay - delay[None, :]
     sector_move = factor[rows, sector_of[None, :]]  # (T, N): f_s(t − d_i)
@@ -382,6 +401,7 @@ def synthesize(
         },
         phi=float(phi),
         volatile_phi=float(volatile_phi) if volatile_bars is not None else float(phi),
+        drift=drift,
         volatile=volatile_read,
     )
     return SyntheticMarket(bars, sectors, structure)
