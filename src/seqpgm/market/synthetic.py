@@ -73,8 +73,6 @@ class PlantedStructure:
         AR(1) coefficient of the sector factors in the calm regime.
     volatile_phi : float
         Their coefficient in the volatile regime.
-    drift : ndarray, shape (2,)
-        Per-bar mean of the sector factors in the calm and in the volatile regime.
     volatile : ndarray of bool, shape (T, N)
         Whether the regime of the sector factor that bar t of symbol i reads (its sector's,
         d_i bars earlier) is the volatile one.
@@ -88,7 +86,6 @@ class PlantedStructure:
     leaders: dict[str, tuple[str, ...]]
     phi: float
     volatile_phi: float
-    drift: NDArray[np.float64]
     volatile: NDArray[np.bool_]
 
     def to_dict(self) -> dict[str, Any]:
@@ -102,7 +99,6 @@ class PlantedStructure:
             "leaders": {k: list(v) for k, v in self.leaders.items()},
             "phi": self.phi,
             "volatile_phi": self.volatile_phi,
-            "drift": self.drift.tolist(),
             "volatile_share": self.volatile.mean(axis=0).tolist(),
         }
 
@@ -131,6 +127,30 @@ def _check_count(value: int, name: str, low: int, high: int | None = None) -> No
         raise InputError(f"{name} must be an integer ≥ {low}, got {value!r}")
     if high is not None and value > high:
         raise InputError(f"{name} must be at most {high}, got {value!r}")
+
+
+def _check_dynamics(
+    *,
+    phi: float,
+    volatile_phi: float,
+    halflife: float | None,
+    volatile_halflife: float | None,
+    volatile_ratio: float,
+    calm_bars: float,
+    volatile_bars: float | None,
+) -> None:
+    """Refuse price dynamics :func:`synthesize` cannot generate (NaN fails every check)."""
+    for name, value in (("phi", phi), ("volatile_phi", volatile_phi)):
+        if not -1.0 < value < 1.0:
+            raise InputError(f"{name} must lie in (-1, 1), got {value}")
+    for name, bars in (("halflife", halflife), ("volatile_halflife", volatile_halflife)):
+        if bars is not None and not bars > 0.0:
+            raise InputError(f"{name} must be a positive number of bars, got {bars}")
+    if not volatile_ratio >= 1.0:
+        raise InputError(f"volatile_ratio must be at least 1, got {volatile_ratio}")
+    for name, bars in (("calm_bars", calm_bars), ("volatile_bars", volatile_bars)):
+        if bars is not None and not bars >= 1.0:
+            raise InputError(f"{name} must be at least 1 (bars), got {bars}")
 
 
 def _within_sector_shares(
@@ -173,6 +193,16 @@ def _switching_ar1(
     return factor
 
 
+def _pull(halflife: float | None) -> float:
+    """The share of a log price's distance to its start removed per bar (0: no pull)."""
+    return 0.0 if halflife is None else 1.0 - 0.5 ** (1.0 / halflife)
+
+
+def _pulled(log_return: NDArray[np.float64], pull: NDArray[np.float64]) -> NDArray[np.float64]:
+    """x(t) = (1 − pull(t)) x(t − 1) + log_return(t), x(−1) = 0: log prices over their start."""
+    return _switching_ar1(1.0 - pull, log_return)
+
+
 def _timestamps(days: int, bars_per_day: int, start: str) -> NDArray[np.datetime64]:
     """Bar end times: CSI sessions 09:31-11:30 and 13:01-15:00 (daily bars: the date)."""
     dates = pd.bdate_range(start, periods=days)
@@ -204,7 +234,7 @@ def synthesize(
     halflife: float | None = 240.0,
     volatile_phi: float = 0.0,
     volatile_ratio: float = 3.0,
-    volatile_drift: float = -0.3,
+    volatile_halflife: float | None = 30.0,
     calm_bars: float = 180.0,
     volatile_bars: float | None = 60.0,
     shuffle_sectors: int | None = None,
@@ -245,9 +275,9 @@ def synthesize(
     volatile_ratio : float
         Stationary std of the sector factor in the volatile regime over that in the calm one
         (≥ 1).
-    volatile_drift : float
-        Mean of the sector factor in the volatile regime, in units of its std there; the calm
-        regime gets the mean that makes the long-run mean zero.
+    volatile_halflife : float or None
+        Half-life in bars of the pull of each log price back to its start while the sector
+        factor the stock reads is volatile (None: ``halflife`` throughout)
     calm_bars, volatile_bars : float or None
         Mean durations in bars of the two regimes of each sector (geometric; ≥ 1). None for
         ``volatile_bars``: no volatile regime; the market is then, bit for bit, that of the
@@ -269,19 +299,17 @@ def synthesize(
     _check_count(max_delay, "max_delay", 1)
     if shuffle_sectors is not None:
         _check_count(shuffle_sectors, "shuffle_sectors", 0)
-    if not -1.0 < phi < 1.0:
-        raise InputError(f"phi must lie in (-1, 1), got {phi}")
     if not 0.0 <= flat_prob < 1.0:
         raise InputError(f"flat_prob must lie in [0, 1), got {flat_prob}")
-    if not -1.0 < volatile_phi < 1.0:
-        raise InputError(f"volatile_phi must lie in (-1, 1), got {volatile_phi}")
-    if not np.isfinite(volatile_drift):
-        raise InputError(f"volatile_drift must be a finite number, got {volatile_drift}")
-    if not volatile_ratio >= 1.0:
-        raise InputError(f"volatile_ratio must be at least 1, got {volatile_ratio}")
-    for name, bars in (("calm_bars", calm_bars), ("volatile_bars", volatile_bars)):
-        if bars is not None and not bars >= 1.0:
-            raise InputError(f"{name} must be at least 1 (bars), got {bars}")
+    _check_dynamics(
+        phi=phi,
+        volatile_phi=volatile_phi,
+        halflife=halflife,
+        volatile_halflife=volatile_halflife,
+        volatile_ratio=volatile_ratio,
+        calm_bars=calm_bars,
+        volatile_bars=volatile_bars,
+    )
     rng = np.random.default_rng(seed)
     n_stocks = n_sectors * stocks_per_sector
     n_bars = days * bars_per_day
@@ -305,7 +333,6 @@ def synthesize(
     shock = shocks * rng.normal(0.0, shock_vol, (steps, n_sectors))
     if volatile_bars is None:
         volatile = np.zeros((steps, n_sectors), dtype=bool)
-        drift = np.zeros(2)
         news = sector_vol * np.sqrt(1.0 - phi**2) * innovation + shock
         factor = lfilter([1.0], [1.0, -phi], news, axis=0)
     else:
@@ -314,12 +341,7 @@ def synthesize(
         volatile = _regimes(regime_rng, steps, n_sectors, calm_bars, volatile_bars)
         coefficient = np.where(volatile, volatile_phi, phi)
         vol = np.where(volatile, volatile_ratio * sector_vol, sector_vol)
-        volatile_mean = volatile_drift * volatile_ratio * sector_vol
-        drift = np.array([-volatile_mean * volatile_bars / calm_bars, volatile_mean])
-        level = drift[volatile.astype(np.int64)]
-        # (1 − φ) times the regime's mean in the news: the AR(1)'s level is that mean
-        news = vol * np.sqrt(1.0 - coefficient**2) * innovation + (1.0 - coefficient) * level
-        news += shock
+        news = vol * np.sqrt(1.0 - coefficient**2) * innovation + shock
         factor = _switching_ar1(coefficient, news)
     rows = np.arange(n_bars)[:, None] + max_delay - delay[None, :]
     sector_move = factor[rows, sector_of[None, :]]  # (T, N): f_s(t − d_i)
@@ -331,8 +353,13 @@ def synthesize(
     start_price = np.exp(rng.uniform(np.log(50.0), np.log(500.0), n_stocks))
     # Log prices drift back towards their start with the given half-life, so that weeks of
     # minute bars are not one long random-walk trend next to which a minute's move is lost.
-    pull = 0.0 if halflife is None else 1.0 - 0.5 ** (1.0 / halflife)
-    latent = start_price * np.exp(lfilter([1.0], [1.0, pull - 1.0], log_return, axis=0))
+    pull = _pull(halflife)
+    if volatile_bars is None or volatile_halflife is None:
+        log_price = lfilter([1.0], [1.0, pull - 1.0], log_return, axis=0)
+    else:
+        # in volatile spells prices revert faster: the move's direction depends on the level
+        log_price = _pulled(log_return, np.where(volatile_read, _pull(volatile_halflife), pull))
+    latent = start_price * np.exp(log_price)
     # A bar without trade shows the last traded price; the latent move lands on the next trade.
     traded = rng.random((n_bars, n_stocks)) >= flat_prob
     traded[0] = True
@@ -401,7 +428,6 @@ def synthesize(
         },
         phi=float(phi),
         volatile_phi=float(volatile_phi) if volatile_bars is not None else float(phi),
-        drift=drift,
         volatile=volatile_read,
     )
     return SyntheticMarket(bars, sectors, structure)
