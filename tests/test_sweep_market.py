@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from seqpgm.cli import app
 from seqpgm.errors import ConfigError
-from seqpgm.market.synthetic import write_synthetic
+from seqpgm.market.synthetic import synthesize, write_synthetic
 from seqpgm.sweep import run_sweep
 from seqpgm.sweep.market import _ensure_synthetic, plan_market_sweep, sweep_run_dirs
 
@@ -139,6 +139,32 @@ def test_the_mrf_evidence_experiments_read_and_the_control_shuffles_the_same_mar
     assert not sectors[0]["sector"].equals(sectors[1]["sector"])
 
 
+def test_regimes_true_writes_the_regime_market_and_false_is_the_default_market(tmp_path):
+    """``regimes = false`` is the market without the option (the same spec, so an existing
+    sweep resumes); ``regimes = true`` is another market, refused over the default one."""
+    out = tmp_path / "out"
+    grid = GRID + "[datasets.s]\nsynthetic = { sectors = 1, stocks_per_sector = 2, days = 3"
+    plain = plan_market_sweep(_write(tmp_path / "a.toml", grid + " }\n"), out)
+    false = plan_market_sweep(_write(tmp_path / "b.toml", grid + ", regimes = false }\n"), out)
+    assert plain.runs[0].arguments["synthetic"] == false.runs[0].arguments["synthetic"]
+    assert "regimes" not in plain.runs[0].arguments["synthetic"]
+    market = out / ".sweep" / "markets" / "s"
+    _ensure_synthetic(market, plain.runs[0].arguments["synthetic"], lambda _: None)
+    default = pd.read_parquet(market / "bars.parquet")
+    pd.testing.assert_frame_equal(default, synthesize(1, 2, 3, 0).bars)
+    with pytest.raises(ConfigError, match=r"was written with .*the config gives .*'regimes': True"):
+        plan_market_sweep(_write(tmp_path / "c.toml", grid + ", regimes = true }\n"), out)
+    regimes = plan_market_sweep(
+        _write(tmp_path / "c.toml", grid + ", regimes = true }\n"), tmp_path / "r"
+    )
+    options = regimes.runs[0].arguments["synthetic"]
+    assert options["regimes"] is True
+    _ensure_synthetic(tmp_path / "r" / "m", options, lambda _: None)
+    written = pd.read_parquet(tmp_path / "r" / "m" / "bars.parquet")
+    pd.testing.assert_frame_equal(written, synthesize(1, 2, 3, 0, volatile_bars=60.0).bars)
+    assert not written["close"].equals(default["close"])
+
+
 GRID = '[grid]\nmodels = ["lstm"]\nfeatures = ["market"]\nseeds = [0]\nepochs = 1\n'
 SYNTH = "[datasets.s]\nsynthetic = { days = 3 }\n"
 
@@ -162,6 +188,10 @@ SYNTH = "[datasets.s]\nsynthetic = { days = 3 }\n"
         (
             GRID + "[datasets.s]\nsynthetic = { shuffle_sectors = -1 }\n",
             r"synthetic.shuffle_sectors must be an integer ≥ 0",
+        ),
+        (
+            GRID + "[datasets.s]\nsynthetic = { regimes = 1 }\n",
+            r"synthetic.regimes must be true or false, got 1",
         ),
         (GRID + SYNTH + "[train]\nbatch_sise = 8\n", r"did you mean 'batch_size'"),
         (GRID + SYNTH + "[train]\nseed = 8\n", r"\[train\] cannot set seed"),

@@ -177,3 +177,142 @@ def test_synth_command_refuses_to_overwrite(tmp_path):
     assert (tmp_path / "bars.parquet").read_bytes() == before
     result = runner.invoke(app, [*args, "--seed", "5", "--overwrite"])
     assert result.exit_code == 0 and (tmp_path / "bars.parquet").read_bytes() != before
+
+
+def _leader_returns_by_regime(market):
+    """Returns of the leaders (d = 0) and the regime of the factor each return reads."""
+    s = market.structure
+    leaders = np.flatnonzero(s.delay == 0)
+    returns = _returns(market)[:, leaders]  # returns[t] is the log-return of bar t + 1
+    return returns, s.volatile[1:, leaders]
+
+
+def _quiet_market(**options):
+    """Without noise, market factor, shocks, flat bars or pull: a leader's return is β f_s(t)."""
+    quiet = {"shocks_per_day": 0.0, "noise_vol": 1e-6, "market_vol": 1e-6, "flat_prob": 0.0}
+    return synthesize(2, 4, 20, 5, halflife=None, tick=1e-4, volatile_bars=60.0, **quiet, **options)
+
+
+def _lag1_correlation(r, pairs):
+    return np.corrcoef(r[:-1][pairs], r[1:][pairs])[0, 1]
+
+
+@pytest.mark.parametrize("volatile_phi", [0.0, -0.5])
+def test_volatility_regimes_set_the_momentum_size_and_reversion_of_the_moves(volatile_phi):
+    market = _quiet_market(volatile_phi=volatile_phi)  # no pull in calm spells
+    s = market.structure
+    assert s.volatile_phi == volatile_phi
+    returns, volatile = _leader_returns_by_regime(market)
+    leaders = np.flatnonzero(s.delay == 0)
+    log_close = np.log(market.bars["close"].to_numpy().reshape(len(s.symbols), -1).T)
+    level = (log_close - log_close[0])[:-1, leaders]  # before each return
+    for j in range(returns.shape[1]):
+        r, v = returns[:, j], volatile[:, j]
+        assert _lag1_correlation(r, ~v[1:] & ~v[:-1]) == pytest.approx(0.5, abs=0.06)
+        # in volatile spells the return is the news minus the pull: no lag-1 term but φ_v's
+        assert _lag1_correlation(r, v[1:] & v[:-1]) == pytest.approx(volatile_phi, abs=0.08)
+        assert r[v].std() / r[~v].std() == pytest.approx(3.0, rel=0.12)
+        # the pull of a 30-bar half-life acts in volatile spells only (without momentum there,
+        # the slope of the return on the level is the pull itself)
+        if volatile_phi == 0.0:
+            assert np.polyfit(level[v, j], r[v], 1)[0] == pytest.approx(
+                -(1 - 0.5 ** (1 / 30)), abs=0.01
+            )
+        assert abs(np.polyfit(level[~v, j], r[~v], 1)[0]) < 0.004
+    # geometric spells of 180 and 60 bars on average: a quarter of the bars volatile
+    assert s.volatile.mean() == pytest.approx(0.25, abs=0.06)
+    spells = np.diff(np.flatnonzero(np.diff(s.volatile[:, 0].astype(int)))).mean()
+    assert spells == pytest.approx((180 + 60) / 2, rel=0.35)
+
+
+def test_the_size_of_recent_moves_tells_when_prices_revert():
+    """What a model of one stock's window can see: the size of its last 10 moves tells the
+    regime, and after the quarter of windows with the largest moves the next move leans
+    against the price's distance to its mean, far more than after the others."""
+    from scipy.stats import mannwhitneyu
+
+    def reversion_slopes(market):
+        n = len(market.structure.symbols)
+        log_close = np.log(market.bars["close"].to_numpy().reshape(n, -1).T)
+        r = np.diff(log_close, axis=0)
+        t = np.arange(10, r.shape[0] - 1)
+        size = np.sqrt(np.mean(np.stack([r[t - k] for k in range(10)], axis=1) ** 2, axis=1))
+        large = size > np.quantile(size, 0.75, axis=0)
+        level = (log_close - log_close.mean(axis=0))[t + 1]
+        slopes = [np.polyfit(level[m], r[t + 1][m], 1)[0] for m in (large, ~large)]
+        return *slopes, size, t
+
+    market = synthesize(3, 4, 10, 3, volatile_bars=60.0)
+    after_large, after_small, size, t = reversion_slopes(market)
+    assert after_large < after_small - 0.006, (after_large, after_small)
+    volatile = market.structure.volatile[t + 2]  # the regime of the move r[t + 1]
+    auc = mannwhitneyu(size[volatile], size[~volatile]).statistic
+    assert auc / (volatile.sum() * (~volatile).sum()) > 0.9
+    after_large, after_small, *_ = reversion_slopes(synthesize(3, 4, 10, 3))
+    assert abs(after_large - after_small) < 0.004, (after_large, after_small)
+
+
+def test_without_regimes_the_market_is_the_one_of_a_single_calm_regime():
+    import hashlib
+
+    plain = synthesize(2, 2, 3, 0)
+    assert (
+        not plain.structure.volatile.any() and plain.structure.volatile_phi == plain.structure.phi
+    )
+    # the bars of the generator before the regimes existed, bit for bit (the default market of
+    # every figure in docs/reproduction.md)
+    values = plain.bars[["open", "high", "low", "close", "volume", "amount"]].to_numpy()
+    digest = hashlib.sha256(np.ascontiguousarray(values).tobytes()).hexdigest()
+    assert digest == "9a83b8edda871aa03396c474feca2a44fe778dd344933bd01506ece6b4f82693"
+    ignored = synthesize(
+        2, 2, 3, 0, volatile_bars=None, volatile_phi=-0.9, volatile_ratio=5.0, volatile_halflife=2.0
+    )
+    pd.testing.assert_frame_equal(ignored.bars, plain.bars)
+    # the regimes draw from a stream of their own: the bars without trade are the same
+    regimes = synthesize(2, 2, 3, 0, volatile_bars=60.0)
+    assert regimes.structure.volatile.any()
+    assert (regimes.bars["volume"] == 0).equals(plain.bars["volume"] == 0)
+    assert not regimes.bars["close"].equals(plain.bars["close"])
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"volatile_phi": 1.0},
+        {"volatile_phi": -1.0},
+        {"volatile_halflife": 0.0},
+        {"halflife": -1.0},
+        {"volatile_ratio": 0.5},
+        {"calm_bars": 0.5},
+        {"volatile_bars": 0.0},
+        {"volatile_bars": float("nan")},
+    ],
+)
+def test_bad_regime_options_are_refused(options):
+    name = next(iter(options))
+    with pytest.raises(InputError, match=name):
+        synthesize(1, 2, 2, **({"volatile_bars": 60.0} | options))
+
+
+def test_structure_json_records_the_regimes(tmp_path):
+    market = write_synthetic(tmp_path, n_sectors=2, stocks_per_sector=2, days=3, volatile_bars=60.0)
+    structure = json.loads((tmp_path / "structure.json").read_text())
+    assert structure["volatile_phi"] == 0.0
+    assert structure["volatile_share"] == market.structure.volatile.mean(axis=0).tolist()
+    assert 0.0 < np.mean(structure["volatile_share"]) < 1.0
+
+
+def test_synth_command_writes_the_market_with_or_without_regimes(tmp_path):
+    args = ["synth", "--sectors", "2", "--stocks-per-sector", "2", "--days", "3"]
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "r"), "--regimes"])
+    assert result.exit_code == 0, result.output
+    share = synthesize(2, 2, 3, 0, volatile_bars=60.0).structure.volatile.mean()
+    assert f"volatility regimes: {share:.1%} of the bars volatile" in result.output
+    written = pd.read_parquet(tmp_path / "r" / "bars.parquet")
+    pd.testing.assert_frame_equal(written, synthesize(2, 2, 3, 0, volatile_bars=60.0).bars)
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "plain")])
+    assert result.exit_code == 0 and "volatility regimes" not in result.output
+    written = pd.read_parquet(tmp_path / "plain" / "bars.parquet")
+    pd.testing.assert_frame_equal(written, synthesize(2, 2, 3, 0).bars)
+    structure = json.loads((tmp_path / "plain" / "structure.json").read_text())
+    assert structure["volatile_share"] == [0.0] * 4

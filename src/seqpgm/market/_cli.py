@@ -123,10 +123,17 @@ def synth(
             "symbols by this seed (the bars stay those of --seed).",
         ),
     ] = None,
+    regimes: Annotated[
+        bool,
+        typer.Option(
+            help="Add sector volatility regimes: calm spells with momentum, volatile ones "
+            "without it, whose prices revert (docs/deviations.md).",
+        ),
+    ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace a market written earlier.")] = False,
 ) -> None:
     """Write a synthetic lead-lag market: minute bars and sectors (with planted leaders)."""
-    from seqpgm.market.synthetic import write_synthetic
+    from seqpgm.market.synthetic import VOLATILE_BARS, write_synthetic
 
     market = write_synthetic(
         out,
@@ -136,6 +143,7 @@ def synth(
         days=days,
         seed=seed,
         shuffle_sectors=shuffle_sectors,
+        **({"volatile_bars": VOLATILE_BARS} if regimes else {}),
     )
     bars = market.bars
     typer.echo(
@@ -144,6 +152,9 @@ def synth(
     )
     leaders = ", ".join(f"{k}: {' '.join(v)}" for k, v in market.structure.leaders.items())
     typer.echo(f"leaders: {leaders}")
+    if regimes:
+        share = float(market.structure.volatile.mean())
+        typer.echo(f"volatility regimes: {share:.1%} of the bars volatile")
     if shuffle_sectors is not None:
         kept = int((market.sectors["sector"] == list(market.structure.sector)).sum())
         typer.echo(

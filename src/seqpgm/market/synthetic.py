@@ -3,15 +3,8 @@
 The CSI data of chapter 5 is not public. This generator plants the structure the MRF head of
 §5.2.2 is meant to exploit, so that a model that knows the sectors can be shown to win:
 
-* every sector s has a latent factor f_s, an AR(1) process driven by Gaussian news and by
-  rare sector-wide shocks, whose coefficient, volatility and mean switch with the sector's
-  *volatility regime*, a two-state Markov chain with mean durations ``calm_bars`` and
-  ``volatile_bars``: calm (coefficient ``phi``: momentum; std ``sector_vol``) or volatile
-  (coefficient ``volatile_phi``, by default none; std ``volatile_ratio`` times larger; mean
-  ``volatile_drift`` of that std, by default negative: prices fall when volatility is high,
-  as in real markets), the calm mean set so that the long-run mean is zero. So the size of
-  the recent moves, which MMPL's DARNN_volat regresses (§5.2.1), tells whether the last
-  moves will go on or the price will drift down (``volatile_bars=None``: one calm regime);
+* every sector s has a latent factor f_s, an AR(1) process (coefficient ``phi``) driven by
+  Gaussian news and by rare sector-wide shocks;
 * stock i of sector s has the log-return ``r_i(t) = γ_i m(t) + β_i f_s(t − d_i) + ε_i(t)``:
   a market factor m, its sector's factor *delayed by d_i minutes*, and idiosyncratic noise.
   Leaders (the highest index weights of their sector) have d_i = 0; the laggards 1 … max_delay,
@@ -25,9 +18,17 @@ The CSI data of chapter 5 is not public. This generator plants the structure the
   per-symbol z-scores of price levels (§5.3) are not dominated by a weeks-long random walk.
 
 So a laggard's next move is partly known from its leaders' last moves (d_i ≥ 1), while its own
-history predicts it through the momentum of the sector factor in calm spells and its drift
-in volatile ones: a model of one stock's window must tell the regimes apart to use both, and
-a sector-aware predictor does better still.
+history predicts it only through the autocorrelation phi of the sector factor: a linear model
+of one stock's window reaches about 58 % on the binary label, a sector-aware predictor more.
+
+Optional *volatility regimes* (``volatile_bars``, ``seqpgm market synth --regimes``): each
+sector alternates calm spells, as above, and volatile ones (mean lengths ``calm_bars`` and
+``volatile_bars``, geometric) in which its factor has the coefficient ``volatile_phi`` (by
+default no momentum) and ``volatile_ratio`` times the std, and in which every log price it
+drives is pulled back with the half-life ``volatile_halflife``. The size of a stock's recent
+moves then tells whether its momentum holds or its price reverts: the kind of information
+MMPL's DARNN_volat (§5.2.1) is there to extract. docs/deviations.md measures what the
+models make of it.
 """
 
 from __future__ import annotations
@@ -45,9 +46,17 @@ from scipy.signal import lfilter
 from seqpgm._util.io import atomic_write, output_dir, write_json
 from seqpgm.errors import InputError
 
-__all__ = ["PlantedStructure", "SyntheticMarket", "synthesize", "write_synthetic"]
+__all__ = [
+    "VOLATILE_BARS",
+    "PlantedStructure",
+    "SyntheticMarket",
+    "synthesize",
+    "write_synthetic",
+]
 
 SYNTH_FILES = ("bars.parquet", "sectors.csv", "structure.json")
+VOLATILE_BARS = 60.0
+"""Mean length of the volatile spells that ``market synth --regimes`` asks for."""
 _MORNING_OPEN = 9 * 60 + 31  # minutes after midnight of the first bar of each CSI session
 _AFTERNOON_OPEN = 13 * 60 + 1
 _HALF_SESSION = 120  # minutes in each of the two sessions
@@ -236,7 +245,7 @@ def synthesize(
     volatile_ratio: float = 3.0,
     volatile_halflife: float | None = 30.0,
     calm_bars: float = 180.0,
-    volatile_bars: float | None = 60.0,
+    volatile_bars: float | None = None,
     shuffle_sectors: int | None = None,
 ) -> SyntheticMarket:
     """Generate minute bars of ``n_sectors × stocks_per_sector`` stocks over ``days`` days.
@@ -277,11 +286,11 @@ def synthesize(
         (≥ 1).
     volatile_halflife : float or None
         Half-life in bars of the pull of each log price back to its start while the sector
-        factor the stock reads is volatile (None: ``halflife`` throughout)
+        factor the stock reads is volatile (None: ``halflife`` throughout).
     calm_bars, volatile_bars : float or None
         Mean durations in bars of the two regimes of each sector (geometric; ≥ 1). None for
-        ``volatile_bars``: no volatile regime; the market is then, bit for bit, that of the
-        same arguments without regimes.
+        ``volatile_bars`` (the default): no volatile regime, and the ``volatile_*`` options
+        are not read.
     shuffle_sectors : int or None
         None: ``sectors`` holds the planted sectors. An int: the control of a sector model,
         ``sectors`` holds the sector labels permuted across the symbols with this seed (each

@@ -13,6 +13,7 @@ The config (``experiments/market_table52.toml`` is one)::
     [datasets.synthetic]            # required, one table or more: a synthetic market …
     synthetic = { sectors = 4, stocks_per_sector = 6, days = 20, seed = 0 }
 
+    # (regimes = true: with the sector volatility regimes of `market synth --regimes`)
     [datasets.shuffled]             # … the same bars with shuffled sector labels (a control) …
     synthetic = { sectors = 4, stocks_per_sector = 6, days = 20, seed = 0, shuffle_sectors = 0 }
 
@@ -73,11 +74,14 @@ _GRID_OPTIONAL = ("threads",)
 _RESULT_COLUMNS = ("epochs", "accuracy_%", "f1_%")
 _SYNTHETIC_OPTIONS = {
     "sectors": 1, "stocks_per_sector": 1, "days": 2, "seed": 0, "shuffle_sectors": 0,
+    "regimes": None,
 }  # fmt: skip
-"""The options of ``seqpgm market synth`` a synthetic dataset takes, with their least values."""
+"""The options of ``seqpgm market synth`` a synthetic dataset takes, with the least values of
+the integer ones (``regimes`` is a boolean)."""
 _SYNTHETIC_DEFAULTS = {"sectors": 4, "stocks_per_sector": 6, "days": 20, "seed": 0}
-"""Those a dataset that leaves them out gets; ``shuffle_sectors`` has none (absent: the planted
-sectors), so that the spec of a market without it stays what it was."""
+"""Those a dataset that leaves them out gets; ``shuffle_sectors`` and ``regimes`` have none
+(absent: the planted sectors, no volatility regimes), so that the spec of a market without
+them stays what it was."""
 _DATA_KEYS = ("bars", "sectors", "n_sectors", "tz", "adjust", "policy")
 _SPEC_FILE = "spec.json"  # written last: a market with it is complete
 _LOCK_WAIT_S = 600.0  # writing the largest synthetic market the thesis needs takes seconds
@@ -308,8 +312,16 @@ def _synthetic_dataset(spec: dict[str, Any], directory: Path, where: str) -> dic
         raise ConfigError(f"{where}: synthetic must be a table of options, got {options!r}")
     check_known_keys(options, _SYNTHETIC_OPTIONS, f"{where}: synthetic", what="option")
     options = {**_SYNTHETIC_DEFAULTS, **options}
+    if options.get("regimes") is False:
+        del options["regimes"]  # the spec of the market without them
     for key, value in options.items():
-        _positive_int(value, f"{where}: synthetic.{key}", _SYNTHETIC_OPTIONS[key])
+        if key == "regimes":
+            if not isinstance(value, bool):
+                raise ConfigError(
+                    f"{where}: synthetic.regimes must be true or false, got {value!r}"
+                )
+        else:
+            _positive_int(value, f"{where}: synthetic.{key}", _SYNTHETIC_OPTIONS[key])
     existing = directory / _SPEC_FILE
     if existing.is_file():
         try:
@@ -471,7 +483,7 @@ def _ensure_synthetic(
     """Write the synthetic market of ``options`` into ``directory`` unless it is there; runs of
     the sweep that need it at once wait for the first (one ``flock`` per market)."""
     from seqpgm._util.io import write_json
-    from seqpgm.market.synthetic import write_synthetic
+    from seqpgm.market.synthetic import VOLATILE_BARS, write_synthetic
 
     directory.parent.mkdir(parents=True, exist_ok=True)
     with open(directory.parent / f"{directory.name}.lock", "a", encoding="utf-8") as handle:
@@ -493,6 +505,7 @@ def _ensure_synthetic(
             days=options["days"],
             seed=options["seed"],
             shuffle_sectors=options.get("shuffle_sectors"),
+            **({"volatile_bars": VOLATILE_BARS} if options.get("regimes") else {}),
         )
         write_json(spec, options)
         size = math.prod(options[key] for key in ("sectors", "stocks_per_sector"))
