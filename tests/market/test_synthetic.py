@@ -275,6 +275,54 @@ def test_without_regimes_the_market_is_the_one_of_a_single_calm_regime():
     assert not regimes.bars["close"].equals(plain.bars["close"])
 
 
+def _digest(array) -> str:
+    import hashlib
+
+    return hashlib.sha256(np.ascontiguousarray(array).tobytes()).hexdigest()
+
+
+def test_the_regime_market_of_a_seed_is_the_same_in_every_version():
+    """Pinned: a figure made on ``--regimes`` can be remade (and a change to how the spells
+    or the switching AR(1) are drawn fails here first)."""
+    market = synthesize(2, 2, 3, 0, volatile_bars=60.0)
+    values = market.bars[["open", "high", "low", "close", "volume", "amount"]].to_numpy()
+    assert _digest(values) == "19bfa441f1c946d48de55d3cc8651e25c7bc2ae0dfab6f3006f425506e00ab55"
+    assert _digest(market.structure.volatile) == (
+        "462a50f31e9b33e99231428f90e44beeac4c3654a6ef8941cbbdce5e342310a8"
+    )
+
+
+def test_the_default_market_is_the_documented_one():
+    """4 sectors × 6 stocks × 20 days, seed 0: the market of docs/reproduction.md."""
+    market = synthesize()
+    pd.testing.assert_frame_equal(market.bars, synthesize(4, 6, 20, 0).bars)
+    assert market.structure.volatile.dtype == bool and not market.structure.volatile.any()
+
+
+def test_without_a_volatile_half_life_the_calm_pull_holds_throughout():
+    options = {"volatile_bars": 60.0, "halflife": 240.0}
+    calm_pull = synthesize(2, 2, 3, 0, **options, volatile_halflife=None)
+    pd.testing.assert_frame_equal(
+        calm_pull.bars, synthesize(2, 2, 3, 0, **options, volatile_halflife=240.0).bars
+    )
+    assert not calm_pull.bars.equals(synthesize(2, 2, 3, 0, **options).bars)
+
+
+def test_each_sector_starts_in_a_regime_drawn_with_its_stationary_share():
+    volatile = synthesize(400, 1, 2, 1, volatile_bars=60.0).structure.volatile
+    # 60 / (180 + 60) = 0.25 of the sectors start volatile (sd 0.022 over 400 sectors)
+    assert volatile[0].mean() == pytest.approx(0.25, abs=0.07)
+    assert volatile.mean() == pytest.approx(0.25, abs=0.04)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"halflife": 0.5}, {"volatile_halflife": 0.5}, {"volatile_ratio": 1.0}, {"calm_bars": 1.0}],
+)
+def test_regime_options_at_their_bounds_are_taken(options):
+    synthesize(1, 2, 2, **({"volatile_bars": 1.0} | options))
+
+
 @pytest.mark.parametrize(
     "options",
     [
@@ -290,13 +338,26 @@ def test_without_regimes_the_market_is_the_one_of_a_single_calm_regime():
 )
 def test_bad_regime_options_are_refused(options):
     name = next(iter(options))
-    with pytest.raises(InputError, match=name):
+    with pytest.raises(InputError, match=rf"^{name} must"):
         synthesize(1, 2, 2, **({"volatile_bars": 60.0} | options))
 
 
 def test_structure_json_records_the_regimes(tmp_path):
     market = write_synthetic(tmp_path, n_sectors=2, stocks_per_sector=2, days=3, volatile_bars=60.0)
     structure = json.loads((tmp_path / "structure.json").read_text())
+    s = market.structure
+    assert structure == {
+        "symbols": list(s.symbols),
+        "sector": list(s.sector),
+        "weight": s.weight.tolist(),
+        "delay": s.delay.tolist(),
+        "beta": s.beta.tolist(),
+        "leaders": {k: list(v) for k, v in s.leaders.items()},
+        "phi": 0.5,
+        "volatile_phi": 0.0,
+        "volatile_share": s.volatile.mean(axis=0).tolist(),
+        "sectors_csv": "planted",
+    }
     assert structure["volatile_phi"] == 0.0
     assert structure["volatile_share"] == market.structure.volatile.mean(axis=0).tolist()
     assert 0.0 < np.mean(structure["volatile_share"]) < 1.0
