@@ -47,7 +47,9 @@ MUTANTS := 'seqpgm.rl.losses.*' 'seqpgm.rl.normalize.*' \
 	'seqpgm.rl.algos._option_gradients.*' 'seqpgm.rl.algos._backward.*' \
 	'seqpgm.rl.option_nets.*' \
 	'seqpgm.mrf.envelope.*' 'seqpgm.market.metrics.*' 'seqpgm.market.data.samples.*' \
-	'seqpgm.market.end_to_end.*'
+	'seqpgm.market.end_to_end.*' 'seqpgm.market.synthetic.x__check_dynamics__mutmut_*' \
+	'seqpgm.market.synthetic.x__regimes__mutmut_*' 'seqpgm.market.synthetic.x__switching_ar1__mutmut_*' \
+	'seqpgm.market.synthetic.x__pull__mutmut_*' 'seqpgm.market.synthetic.x__pulled__mutmut_*'
 mutation: install
 	$(PY) -m pip install --quiet 'mutmut==3.8.1'
 	rm -rf mutants

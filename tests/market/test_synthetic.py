@@ -326,6 +326,7 @@ def test_regime_options_at_their_bounds_are_taken(options):
 @pytest.mark.parametrize(
     "options",
     [
+        {"phi": 1.0},
         {"volatile_phi": 1.0},
         {"volatile_phi": -1.0},
         {"volatile_halflife": 0.0},
