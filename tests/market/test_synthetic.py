@@ -65,6 +65,7 @@ def test_planted_structure(market):
         assert weights.sum() == pytest.approx(1.0)
         top = s.symbols[members[int(np.argmax(weights))]]
         assert top in leaders and all(s.delay[s.symbols.index(x)] == 0 for x in leaders)
+        assert set(leaders) == {s.symbols[i] for i in members if s.delay[i] == 0}
         assert (np.diff(s.delay[members]) >= 0).all()  # lower weight, longer delay
         assert s.delay[members].max() >= 1
 
