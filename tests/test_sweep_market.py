@@ -126,6 +126,11 @@ def test_the_mrf_evidence_experiments_read_and_the_control_shuffles_the_same_mar
     assert {r.arguments["config"]["model"] for r in main.runs} == {"darnn-mrf", "mmpl-mrf"}
     assert {r.arguments["config"]["model"] for r in control.runs} == {"darnn-mrf", "mmpl-mrf"}
     assert len(main.runs) == 6 and len(control.runs) == 6
+    converged = plan_market_sweep(
+        ROOT / "experiments" / "market_mrf_evidence_8epochs.toml", tmp_path / "m8"
+    )
+    assert [r.arguments["config"]["epochs"] for r in converged.runs] == [8] * 6
+    assert [r.name for r in converged.runs] == [r.name for r in main.runs]
     planted = main.runs[0].arguments["synthetic"]
     shuffled = control.runs[0].arguments["synthetic"]
     assert shuffled == {**planted, "shuffle_sectors": 0}
