@@ -133,7 +133,7 @@ def synth(
     overwrite: Annotated[bool, typer.Option(help="Replace a market written earlier.")] = False,
 ) -> None:
     """Write a synthetic lead-lag market: minute bars and sectors (with planted leaders)."""
-    from seqpgm.market.synthetic import VOLATILE_BARS, write_synthetic
+    from seqpgm.market.synthetic import write_synthetic
 
     market = write_synthetic(
         out,
@@ -143,7 +143,7 @@ def synth(
         days=days,
         seed=seed,
         shuffle_sectors=shuffle_sectors,
-        **({"volatile_bars": VOLATILE_BARS} if regimes else {}),
+        regimes=regimes,
     )
     bars = market.bars
     typer.echo(

@@ -46,17 +46,10 @@ from scipy.signal import lfilter
 from seqpgm._util.io import atomic_write, output_dir, write_json
 from seqpgm.errors import InputError
 
-__all__ = [
-    "VOLATILE_BARS",
-    "PlantedStructure",
-    "SyntheticMarket",
-    "synthesize",
-    "write_synthetic",
-]
+__all__ = ["PlantedStructure", "SyntheticMarket", "synthesize", "write_synthetic"]
 
 SYNTH_FILES = ("bars.parquet", "sectors.csv", "structure.json")
-VOLATILE_BARS = 60.0
-"""Mean length of the volatile spells that ``market synth --regimes`` asks for."""
+_VOLATILE_BARS = 60.0  # mean length of the volatile spells of ``regimes=True``
 _MORNING_OPEN = 9 * 60 + 31  # minutes after midnight of the first bar of each CSI session
 _AFTERNOON_OPEN = 13 * 60 + 1
 _HALF_SESSION = 120  # minutes in each of the two sessions
@@ -443,7 +436,7 @@ def synthesize(
 
 
 def write_synthetic(
-    out: str | os.PathLike[str], overwrite: bool = False, **options: Any
+    out: str | os.PathLike[str], overwrite: bool = False, regimes: bool = False, **options: Any
 ) -> SyntheticMarket:
     """Generate a market with :func:`synthesize` and write it into ``out``.
 
@@ -457,9 +450,14 @@ def write_synthetic(
         Output directory; one holding an earlier market is refused unless ``overwrite``.
     overwrite : bool
         Replace an earlier market in ``out``.
+    regimes : bool
+        Add the volatility regimes (volatile spells of 60 bars on average; the other regime
+        options at their defaults unless ``options`` sets them).
     **options
         Passed to :func:`synthesize`.
     """
+    if regimes:
+        options = {"volatile_bars": _VOLATILE_BARS, **options}
     market = synthesize(**options)
     directory: Path = output_dir(out, owns=SYNTH_FILES, overwrite=overwrite)
     atomic_write(directory / "bars.parquet", lambda tmp: market.bars.to_parquet(tmp, index=False))

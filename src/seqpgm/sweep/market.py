@@ -483,7 +483,7 @@ def _ensure_synthetic(
     """Write the synthetic market of ``options`` into ``directory`` unless it is there; runs of
     the sweep that need it at once wait for the first (one ``flock`` per market)."""
     from seqpgm._util.io import write_json
-    from seqpgm.market.synthetic import VOLATILE_BARS, write_synthetic
+    from seqpgm.market.synthetic import write_synthetic
 
     directory.parent.mkdir(parents=True, exist_ok=True)
     with open(directory.parent / f"{directory.name}.lock", "a", encoding="utf-8") as handle:
@@ -505,7 +505,7 @@ def _ensure_synthetic(
             days=options["days"],
             seed=options["seed"],
             shuffle_sectors=options.get("shuffle_sectors"),
-            **({"volatile_bars": VOLATILE_BARS} if options.get("regimes") else {}),
+            regimes=options.get("regimes", False),
         )
         write_json(spec, options)
         size = math.prod(options[key] for key in ("sectors", "stocks_per_sector"))
