@@ -131,6 +131,14 @@ def test_the_mrf_evidence_experiments_read_and_the_control_shuffles_the_same_mar
     )
     assert [r.arguments["config"]["epochs"] for r in converged.runs] == [8] * 6
     assert [r.name for r in converged.runs] == [r.name for r in main.runs]
+    converged_control = plan_market_sweep(
+        ROOT / "experiments" / "market_mrf_shuffled_8epochs.toml", tmp_path / "c8"
+    )
+    assert [r.arguments["config"]["epochs"] for r in converged_control.runs] == [8] * 6
+    assert [r.name for r in converged_control.runs] == [r.name for r in control.runs]
+    assert [r.arguments["synthetic"] for r in converged_control.runs] == [
+        r.arguments["synthetic"] for r in control.runs
+    ]
     planted = main.runs[0].arguments["synthetic"]
     shuffled = control.runs[0].arguments["synthetic"]
     assert shuffled == {**planted, "shuffle_sectors": 0}
