@@ -158,3 +158,8 @@ def test_option_sampler_agrees_with_the_module(activation, batch, value_outputs,
     np.testing.assert_allclose(got.option_logits, expected.option_logits.numpy(), atol=1e-6)
     np.testing.assert_allclose(got.values, expected.values.numpy(), atol=1e-6)
     assert got.values.shape == (batch, value_outputs) and got.beta.shape == (batch, 4)
+    # acting that reads no value leaves the critic out; every other output is the same
+    without = option_sampler(net, values=False)(obs.numpy())
+    assert without.values is None
+    for name in ("mean", "std", "beta", "option_logits"):
+        np.testing.assert_array_equal(getattr(without, name), getattr(got, name), err_msg=name)

@@ -210,19 +210,26 @@ def test_the_forward_pass_is_the_modules():
 
 
 @pytest.mark.parametrize(
-    ("actions", "outputs"),
+    ("actions", "options", "outputs"),
     [
-        (True, ("mean", "std", "beta", "option_logits", "values")),
-        (True, ("beta", "values")),  # a full pass whose loss reads no action
-        (True, ("mean", "option_logits")),
-        (False, ("beta", "option_logits", "values")),
-        (False, ("std",)),
+        (True, True, ("mean", "std", "beta", "option_logits", "values")),
+        (True, True, ("beta", "values")),  # a full pass whose loss reads no action
+        (True, True, ("mean", "option_logits")),
+        (False, True, ("beta", "option_logits", "values")),
+        (False, True, ("std",)),
+        (True, False, ("mean", "std", "values")),  # DAC's low MDP: bodies 0…M−1 and 2M+1
+        (True, False, ("values",)),
+        (True, False, ("mean",)),
+        (False, False, ("values",)),  # the critic's body alone
     ],
 )
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
-def test_the_backward_pass_is_autograds_for_any_output_gradients(actions, outputs, activation):
+def test_the_backward_pass_is_autograds_for_any_output_gradients(
+    actions, options, outputs, activation
+):
     """Random gradients on some of the network's outputs: the plan writes autograd's
-    gradient of Σ output·gradient into every parameter, zeros where no output reads it."""
+    gradient of Σ output·gradient into every parameter, zeros where no output reads it (the
+    bodies a pass left out among them)."""
     agent = _agent(PPOC, activation, (16, 8, 8))
     g = torch.Generator().manual_seed(4)
     obs = torch.randn(12, OBS, generator=g, dtype=torch.float64)
@@ -251,7 +258,7 @@ def test_the_backward_pass_is_autograds_for_any_output_gradients(actions, output
         p.grad.fill_(float("nan"))
     plan = OptionGradientPlan(agent.net)
     plan.backward(
-        plan.forward(obs, actions=actions),
+        plan.forward(obs, actions=actions, options=options),
         option=option,
         d_mean=grads.get("mean"),
         d_std=grads.get("std"),
@@ -273,6 +280,23 @@ def test_a_pass_without_the_action_bodies_gives_the_other_outputs():
     torch.testing.assert_close(out.beta, expected.beta, rtol=1e-12, atol=0)
     torch.testing.assert_close(out.option_logits, expected.option_logits, rtol=1e-12, atol=0)
     torch.testing.assert_close(out.values, expected.values, rtol=1e-12, atol=0)
+
+
+def test_a_pass_without_the_option_bodies_gives_the_actions_and_values_exactly():
+    """DAC's low MDP runs the action bodies and the critic's alone: their outputs are the
+    full pass's, bit for bit (each body's products do not depend on which others ran)."""
+    agent = _agent(DAC, hidden=(16, 8, 8))
+    obs = torch.randn(9, OBS, dtype=torch.float64)
+    plan = OptionGradientPlan(agent.net)
+    out, full = plan.forward(obs, options=False), plan.forward(obs)
+    assert out.beta is None and out.option_logits is None
+    assert len(out.hidden[1]) == M + 1
+    assert torch.equal(out.mean, full.mean) and torch.equal(out.values, full.values)
+    for layer, full_layer in zip(out.hidden[1:], full.hidden[1:], strict=True):
+        assert torch.equal(layer[:M], full_layer[:M]) and torch.equal(layer[M], full_layer[-1])
+    critic = plan.forward(obs, actions=False, options=False)
+    assert critic.mean is None and critic.beta is None and len(critic.hidden[1]) == 1
+    assert torch.equal(critic.values, full.values)
 
 
 def test_a_plan_needs_gradient_tensors():

@@ -135,10 +135,13 @@ class NumpyOptionOutputs(NamedTuple):
     std: NDArray[np.float32]
     beta: NDArray[np.float32]
     option_logits: NDArray[np.float32]
-    values: NDArray[np.float32]
+    values: NDArray[np.float32] | None
+    """None from a sampler made with ``values=False``."""
 
 
-def option_sampler(net: OptionNet) -> Callable[[NDArray[np.float32]], NumpyOptionOutputs]:
+def option_sampler(
+    net: OptionNet, values: bool = True
+) -> Callable[[NDArray[np.float32]], NumpyOptionOutputs]:
     """``net``'s forward pass in numpy on float32 copies of its weights, for acting one step
     at a time (where torch's per-operation cost exceeds the arithmetic); valid while the
     parameters are unchanged. The update recomputes everything with the module.
@@ -146,10 +149,16 @@ def option_sampler(net: OptionNet) -> Callable[[NDArray[np.float32]], NumpyOptio
     Every body's head is one block of one batched product: body k's head weights fill the
     first columns of the k-th (H, K) matrix, zeros the rest (K the widest head), so that the
     2M + 2 heads cost one product instead of four; the results agree with the module up to
-    float32 rounding."""
+    float32 rounding.
+
+    ``values=False`` leaves the critic's body out (its outputs are None): acting that reads no
+    value (PPOC, AHP, DAC) does not compute it. The other bodies' products are the same."""
     bodies, m = net.bodies, net.num_options
     count, first_width, width = bodies.count, bodies.widths[0], bodies.out_dim
-    actions, values = net.action_dim, net.value_outputs
+    actions = net.action_dim
+    outputs_of_critic = net.value_outputs if values else 0
+    if not values:
+        count -= 1  # the critic's is the last body
 
     def view(t: torch.Tensor) -> NDArray[np.float32]:
         # no copy: the sampler lives while the parameters stay as they are, and the pieces
@@ -158,12 +167,13 @@ def option_sampler(net: OptionNet) -> Callable[[NDArray[np.float32]], NumpyOptio
 
     with torch.no_grad():
         (first_w, first_b), *later = [
-            (view(w), view(b)) for w, b in zip(bodies.weights, bodies.biases, strict=True)
+            (view(w[:count]), view(b[:count]))
+            for w, b in zip(bodies.weights, bodies.biases, strict=True)
         ]
         # the first layers side by side: one (D, count·H) product for all bodies
         first_w = np.ascontiguousarray(first_w.transpose(1, 0, 2).reshape(first_w.shape[1], -1))
         first_b = first_b.reshape(-1)
-        head_w = np.zeros((count, width, max(actions, m, values)), np.float32)
+        head_w = np.zeros((count, width, max(actions, m, outputs_of_critic)), np.float32)
         head_b = np.zeros((count, 1, head_w.shape[2]), np.float32)
         head_w[:m, :, :actions], head_b[:m, :, :actions] = (
             view(net.mean_weight),
@@ -177,10 +187,11 @@ def option_sampler(net: OptionNet) -> Callable[[NDArray[np.float32]], NumpyOptio
             view(net.option_head.weight.T),
             view(net.option_head.bias),
         )
-        head_w[2 * m + 1, :, :values], head_b[2 * m + 1, 0, :values] = (
-            view(net.value_head.weight.T),
-            view(net.value_head.bias),
-        )
+        if values:
+            head_w[2 * m + 1, :, :outputs_of_critic], head_b[2 * m + 1, 0, :outputs_of_critic] = (
+                view(net.value_head.weight.T),
+                view(net.value_head.bias),
+            )
         std = F.softplus(net.std_param).numpy()
     act = _NUMPY_ACTIVATIONS[net.activation]
 
@@ -195,7 +206,7 @@ def option_sampler(net: OptionNet) -> Callable[[NDArray[np.float32]], NumpyOptio
             std=std,
             beta=expit(heads[m : 2 * m, :, 0].T),
             option_logits=heads[2 * m, :, :m],
-            values=heads[2 * m + 1, :, :values],
+            values=heads[2 * m + 1, :, :outputs_of_critic] if values else None,
         )
 
     return outputs

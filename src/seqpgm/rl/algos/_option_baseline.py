@@ -73,6 +73,9 @@ class OptionBaseline(HierarchicalAlgorithm):
 
     config_class: ClassVar[type[OnPolicyConfig]] = OptionBaselineConfig
     termination_field: ClassVar[str | None] = "termination"
+    acting_reads_values: ClassVar[bool] = False
+    """Whether :meth:`_choose` reads the critic (OC's ε-greedy over Q_O); else acting leaves
+    the critic's body out."""
     config: OptionBaselineConfig
     net: OptionNet
 
@@ -133,7 +136,8 @@ class OptionBaseline(HierarchicalAlgorithm):
 
     def _start_rollout(self, length: int) -> None:
         super()._start_rollout(length)
-        self._sampler = option_sampler(self.net)  # parameters are fixed for the rollout
+        # parameters are fixed for the rollout
+        self._sampler = option_sampler(self.net, values=self.acting_reads_values)
 
     def _act(
         self, obs: NDArray[np.float32], noise: dict[str, NDArray[np.float32]]

@@ -41,16 +41,21 @@ class OptionForward:
 
     hidden: list[torch.Tensor]
     """[x (B, D), h_1 (K, B, H_1), …, h_L]: the input and the layer outputs of the K bodies
-    that ran (all 2M + 2, or the M + 2 after the action bodies)."""
+    that ran, in the net's order (all 2M + 2; the M + 2 after the action bodies; or the M
+    action bodies and the critic's)."""
+    bodies: slice | torch.Tensor
+    """Which of the net's bodies ran: a slice, or their indices where they are not adjacent."""
+    weights: list[torch.Tensor]
+    """Each layer's weights (K, in, out) of the bodies that ran (views, or gathered copies)."""
     mean: torch.Tensor | None
     """(M, B, A): each option's tanh mean (options first, unlike ``OptionOutputs.mean``); None
     where the pass left the action bodies out."""
     std: torch.Tensor
     """(M, A)."""
-    beta: torch.Tensor
-    """(B, M)."""
-    option_logits: torch.Tensor
-    """(B, M)."""
+    beta: torch.Tensor | None
+    """(B, M); None where the pass left the termination bodies out."""
+    option_logits: torch.Tensor | None
+    """(B, M); None where the pass left π_O's body out."""
     values: torch.Tensor
     """(B, value_outputs)."""
 
@@ -163,6 +168,7 @@ def termination_terms(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`~seqpgm.rl.option_losses.termination_loss` on β(s, o⁻) (eq. 2.21) and its
     gradient dLoss/dβ (B, M): the advantage, held fixed, over B where o⁻ continues."""
+    assert forward.beta is not None, "a pass without the termination bodies has no β"
     continuing = (~at_start).to(advantage.dtype)
     loss = (forward.beta[rows, prev_index] * advantage * continuing).mean()
     return loss, at_rows(forward.beta, rows, prev_index, advantage * continuing / rows.shape[0])
@@ -190,6 +196,7 @@ class OptionGradientPlan:
             if p.grad is None or p.grad.shape != p.shape:
                 raise ValueError("every parameter needs a .grad tensor of its own shape")
         self._rows = torch.arange(0)
+        self._gathers: dict[tuple[bool, bool], torch.Tensor] = {}
 
     def rows(self, n: int) -> torch.Tensor:
         """``arange(n)``, made once per size (an arange costs as much as a gather)."""
@@ -197,34 +204,56 @@ class OptionGradientPlan:
             self._rows = torch.arange(n)
         return self._rows
 
-    def forward(self, obs: torch.Tensor, actions: bool = True) -> OptionForward:
-        """``OptionNet.forward`` with the same operations, keeping the body activations;
+    def forward(
+        self, obs: torch.Tensor, actions: bool = True, options: bool = True
+    ) -> OptionForward:
+        """``OptionNet.forward`` with the same operations, keeping the body activations.
         ``actions=False`` leaves out the M action bodies (a loss that reads no action: DAC's
-        high MDP), which are the first bodies."""
+        high MDP); ``options=False`` the M termination bodies and π_O's (a loss that reads no
+        choice of option: DAC's low MDP). A body left out is one whose parameters' gradient
+        is zero; each body's products are the same as in the full pass."""
         with torch.no_grad():  # (a context, not a decorator: mutmut skips decorated functions)
-            return self._forward(obs, actions)
+            return self._forward(obs, actions, options)
 
-    def _forward(self, obs: torch.Tensor, actions: bool) -> OptionForward:
+    def _bodies(self, actions: bool, options: bool) -> slice | torch.Tensor:
+        """The bodies a pass runs: [actions 0…M−1][terminations M…2M−1][π_O 2M][critic 2M+1]."""
+        m = self.num_options
+        if options:
+            return slice(0 if actions else m, None)
+        if not actions:
+            return slice(self.count - 1, None)
+        key = (actions, options)
+        if key not in self._gathers:
+            self._gathers[key] = torch.tensor([*range(m), self.count - 1])
+        return self._gathers[key]
+
+    def _forward(self, obs: torch.Tensor, actions: bool, options: bool) -> OptionForward:
         activation = torch.tanh if self.tanh else torch.relu
         m = self.num_options
-        first = 0 if actions else m
+        bodies = self._bodies(actions, options)
+        weights = [_take(weight, bodies) for weight in self.weights]
         hidden = [obs]
-        h = obs.expand(self.count - first, *obs.shape)
-        for weight, bias in zip(self.weights, self.biases, strict=True):
-            h = activation(torch.baddbmm(bias[first:], h, weight[first:]))
+        h = obs.expand(weights[0].shape[0], *obs.shape)
+        for weight, bias in zip(weights, self.biases, strict=True):
+            h = activation(torch.baddbmm(_take(bias, bodies), h, weight))
             hidden.append(h)
-        mean = None
+        mean = beta = option_logits = None
         if actions:
             mean = torch.tanh(torch.baddbmm(self.mean_bias, h[:m], self.mean_weight))
-        h = h[m - first :]  # the termination bodies, π_O's and the critic's
-        beta = torch.sigmoid(torch.baddbmm(self.beta_bias, h[:m], self.beta_weight))
+            h = h[m:]
+        if options:  # the termination bodies, then π_O's
+            beta = torch.sigmoid(torch.baddbmm(self.beta_bias, h[:m], self.beta_weight))
+            beta = beta.squeeze(-1).T
+            option_logits = torch.addmm(self.option_bias, h[m], self.option_weight.T)
         return OptionForward(
             hidden=hidden,
+            bodies=bodies,
+            weights=weights,
             mean=mean,
             std=F.softplus(self.std_param),
-            beta=beta.squeeze(-1).T,
-            option_logits=torch.addmm(self.option_bias, h[m], self.option_weight.T),
-            values=torch.addmm(self.value_bias, h[m + 1], self.value_weight.T),
+            beta=beta,
+            option_logits=option_logits,
+            values=torch.addmm(self.value_bias, h[-1], self.value_weight.T),
         )
 
     def backward(
@@ -266,9 +295,7 @@ class OptionGradientPlan:
         d_logits: torch.Tensor | None,
         d_values: torch.Tensor | None,
     ) -> None:
-        m, hidden = self.num_options, forward.hidden
-        top = hidden[-1]
-        first = 0 if forward.mean is not None else m  # the first body that ran
+        m, top = self.num_options, forward.hidden[-1]
         batch, width = top.shape[1:]
         # dLoss/d(top layer) of the bodies that ran: actions, terminations, π_O, critic
         d_top: list[torch.Tensor] = []
@@ -285,49 +312,65 @@ class OptionGradientPlan:
             d_pre[option, rows] = d_mean * (1.0 - mean * mean)
             _batched_linear_backward(self.mean_weight, self.mean_bias, top[:m], d_pre)
             d_top.append(torch.bmm(d_pre, self.mean_weight.mT))
-        top = top[m - first :]  # the termination bodies, π_O's and the critic's
+        if forward.mean is not None:
+            top = top[m:]  # the termination bodies, π_O's and the critic's
         if d_std is None:
             _zero(self.std_param)
         else:  # softplus' derivative is the sigmoid
             torch.mul(d_std, torch.sigmoid(self.std_param), out=_grad(self.std_param))
-        # the termination heads: sigmoids
-        if d_beta is None:
-            _zero(self.beta_weight, self.beta_bias)
-            d_top.append(top.new_zeros(m, batch, width))
+        # the termination heads (sigmoids) and π_O's logits, where their bodies ran
+        heads = [(self.value_weight, self.value_bias, top[-1], d_values)]
+        if forward.beta is None:
+            assert d_beta is None and d_logits is None, "their bodies did not run"
+            _zero(self.beta_weight, self.beta_bias, self.option_weight, self.option_bias)
         else:
-            beta = forward.beta
-            d_pre = (d_beta * beta * (1.0 - beta)).T.unsqueeze(-1)  # (M, B, 1)
-            _batched_linear_backward(self.beta_weight, self.beta_bias, top[:m], d_pre)
-            d_top.append(torch.bmm(d_pre, self.beta_weight.mT))
-        # π_O's logits and the critic
-        for weight, bias, body, grad in (
-            (self.option_weight, self.option_bias, m, d_logits),
-            (self.value_weight, self.value_bias, m + 1, d_values),
-        ):
+            if d_beta is None:
+                _zero(self.beta_weight, self.beta_bias)
+                d_top.append(top.new_zeros(m, batch, width))
+            else:
+                beta = forward.beta
+                d_pre = (d_beta * beta * (1.0 - beta)).T.unsqueeze(-1)  # (M, B, 1)
+                _batched_linear_backward(self.beta_weight, self.beta_bias, top[:m], d_pre)
+                d_top.append(torch.bmm(d_pre, self.beta_weight.mT))
+            heads.insert(0, (self.option_weight, self.option_bias, top[m], d_logits))
+        # π_O's logits and the critic: linear heads
+        for weight, bias, body, grad in heads:
             if grad is None:
                 _zero(weight, bias)
                 d_top.append(top.new_zeros(1, batch, width))
                 continue
-            torch.mm(grad.T, top[body], out=_grad(weight))
+            torch.mm(grad.T, body, out=_grad(weight))
             torch.sum(grad, 0, out=_grad(bias))
             d_top.append((grad @ weight).unsqueeze(0))
-        # the bodies that ran, last layer first; the others' gradients are zero
-        grad = torch.cat(d_top)
+        self._body_backward(forward, torch.cat(d_top))
+
+    def _body_backward(self, forward: OptionForward, grad: torch.Tensor) -> None:
+        """The bodies' gradients from dLoss/d(top layer) ``grad`` (K, B, H) of the bodies that
+        ran, last layer first; the others' gradients are zero."""
+        hidden, bodies, ran = forward.hidden, forward.bodies, forward.weights[0].shape[0]
         for i in range(len(self.weights) - 1, -1, -1):
             y = hidden[i + 1]
             d_pre = activation_backward(grad, y, self.tanh)
-            weight, bias = self.weights[i], self.biases[i]
-            weight_grad, bias_grad = _grad(weight), _grad(bias)
-            if first:
-                weight_grad[:first].zero_()
-                bias_grad[:first].zero_()
+            weight_grad, bias_grad = _grad(self.weights[i]), _grad(self.biases[i])
+            if ran < self.count:
+                weight_grad.zero_()
+                bias_grad.zero_()
             if i == 0:  # the input is shared by every body
-                x = hidden[0].T.expand(self.count - first, -1, -1)
-                torch.bmm(x, d_pre, out=weight_grad[first:])
+                x = hidden[0].T.expand(ran, -1, -1)
             else:
-                torch.bmm(hidden[i].mT, d_pre, out=weight_grad[first:])
-                grad = torch.bmm(d_pre, weight[first:].mT)
-            torch.sum(d_pre, 1, keepdim=True, out=bias_grad[first:])
+                x = hidden[i].mT
+                grad = torch.bmm(d_pre, forward.weights[i].mT)
+            if isinstance(bodies, slice):
+                torch.bmm(x, d_pre, out=weight_grad[bodies])
+                torch.sum(d_pre, 1, keepdim=True, out=bias_grad[bodies])
+            else:
+                weight_grad.index_copy_(0, bodies, torch.bmm(x, d_pre))
+                bias_grad.index_copy_(0, bodies, torch.sum(d_pre, 1, keepdim=True))
+
+
+def _take(stacked: torch.Tensor, bodies: slice | torch.Tensor) -> torch.Tensor:
+    """The bodies' slices of a (count, …) parameter: a view, or a copy of scattered ones."""
+    return stacked[bodies] if isinstance(bodies, slice) else stacked.index_select(0, bodies)
 
 
 def _grad(parameter: torch.Tensor) -> torch.Tensor:

@@ -207,7 +207,7 @@ class DAC(OptionBaseline):
     ) -> torch.Tensor:
         """:meth:`_low_loss`'s terms and statistics, its gradient written through ``plan``."""
         c = self.config
-        out = plan.forward(minibatch["obs"])
+        out = plan.forward(minibatch["obs"], options=False)  # π(a | s, o) and Q_O only
         option = minibatch["option"]
         rows = plan.rows(option.numel())
         actions = clipped_gaussian_terms(

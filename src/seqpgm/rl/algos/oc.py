@@ -78,6 +78,7 @@ class OptionCritic(OptionBaseline):
     config_class: ClassVar[type[OnPolicyConfig]] = OptionCriticConfig
     algo_name: ClassVar[str] = "oc"
     config: OptionCriticConfig
+    acting_reads_values: ClassVar[bool] = True  # ε-greedy over Q_O
 
     def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
         super().__init__(env, seed, num_envs, **hparams)
