@@ -137,10 +137,12 @@ def test_unknown_activation_is_refused_by_the_networks():
 
 
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
-@pytest.mark.parametrize(("batch", "value_outputs", "actions"), [(1, 4, 3), (3, 5, 6), (2, 4, 6)])
+@pytest.mark.parametrize(
+    ("batch", "value_outputs", "actions"), [(1, 4, 3), (3, 5, 6), (2, 4, 6), (2, 5, 3)]
+)
 def test_option_sampler_agrees_with_the_module(activation, batch, value_outputs, actions):
     """The heads share one product whose width is the widest head's: actions wider than the
-    options (HalfCheetah's 6 against 4) or the values."""
+    options (HalfCheetah's 6 against 4), or the values (AHP's M + 1 = 5 on Hopper's 3)."""
     from seqpgm.rl.option_nets import OptionNet, option_sampler
 
     torch.manual_seed(0)
@@ -158,6 +160,7 @@ def test_option_sampler_agrees_with_the_module(activation, batch, value_outputs,
     np.testing.assert_allclose(got.option_logits, expected.option_logits.numpy(), atol=1e-6)
     np.testing.assert_allclose(got.values, expected.values.numpy(), atol=1e-6)
     assert got.values.shape == (batch, value_outputs) and got.beta.shape == (batch, 4)
+    assert {out.dtype for out in got} == {np.dtype(np.float32)}  # as the rollout stores them
     # acting that reads no value leaves the critic out; every other output is the same
     without = option_sampler(net, values=False)(obs.numpy())
     assert without.values is None

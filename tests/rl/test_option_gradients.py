@@ -299,6 +299,16 @@ def test_a_pass_without_the_option_bodies_gives_the_actions_and_values_exactly()
     assert torch.equal(critic.values, full.values)
 
 
+def test_a_gradient_for_a_body_that_did_not_run_is_refused():
+    agent = _agent(DAC)
+    obs = torch.randn(5, OBS, dtype=torch.float64)
+    plan = OptionGradientPlan(agent.net)
+    forward = plan.forward(obs, options=False)
+    for name in ("d_beta", "d_logits"):
+        with pytest.raises(AssertionError, match="did not run"):
+            plan.backward(forward, **{name: torch.ones(5, M, dtype=torch.float64)})
+
+
 def test_a_plan_needs_gradient_tensors():
     net = OptionNet(OBS, ACT, M)
     with pytest.raises(ValueError, match=r"\.grad"):
