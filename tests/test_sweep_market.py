@@ -129,8 +129,9 @@ def test_the_mrf_evidence_experiments_read_and_the_control_shuffles_the_same_mar
     converged = plan_market_sweep(
         ROOT / "experiments" / "market_mrf_evidence_8epochs.toml", tmp_path / "m8"
     )
-    assert [r.arguments["config"]["epochs"] for r in converged.runs] == [8] * 6
-    assert [r.name for r in converged.runs] == [r.name for r in main.runs]
+    assert [r.arguments["config"]["epochs"] for r in converged.runs] == [8] * 10
+    assert {r.arguments["config"]["seed"] for r in converged.runs} == {0, 1, 2, 3, 4}
+    assert {r.name for r in main.runs} < {r.name for r in converged.runs}
     converged_control = plan_market_sweep(
         ROOT / "experiments" / "market_mrf_shuffled_8epochs.toml", tmp_path / "c8"
     )
