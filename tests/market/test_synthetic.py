@@ -253,18 +253,24 @@ def test_the_size_of_recent_moves_tells_when_prices_revert():
     assert abs(after_large - after_small) < 0.004, (after_large, after_small)
 
 
-def test_without_regimes_the_market_is_the_one_of_a_single_calm_regime():
+def _digest(array) -> str:
     import hashlib
 
+    return hashlib.sha256(np.ascontiguousarray(array).tobytes()).hexdigest()
+
+
+def _bars_digest(market) -> str:
+    return _digest(market.bars[["open", "high", "low", "close", "volume", "amount"]].to_numpy())
+
+
+def test_without_regimes_the_market_is_the_one_of_a_single_calm_regime():
     plain = synthesize(2, 2, 3, 0)
     assert (
         not plain.structure.volatile.any() and plain.structure.volatile_phi == plain.structure.phi
     )
     # the bars of the generator before the regimes existed, bit for bit (the default market of
     # every figure in docs/reproduction.md)
-    values = plain.bars[["open", "high", "low", "close", "volume", "amount"]].to_numpy()
-    digest = hashlib.sha256(np.ascontiguousarray(values).tobytes()).hexdigest()
-    assert digest == "9a83b8edda871aa03396c474feca2a44fe778dd344933bd01506ece6b4f82693"
+    assert _bars_digest(plain) == "9a83b8edda871aa03396c474feca2a44fe778dd344933bd01506ece6b4f82693"
     ignored = synthesize(
         2, 2, 3, 0, volatile_bars=None, volatile_phi=-0.9, volatile_ratio=5.0, volatile_halflife=2.0
     )
@@ -276,18 +282,13 @@ def test_without_regimes_the_market_is_the_one_of_a_single_calm_regime():
     assert not regimes.bars["close"].equals(plain.bars["close"])
 
 
-def _digest(array) -> str:
-    import hashlib
-
-    return hashlib.sha256(np.ascontiguousarray(array).tobytes()).hexdigest()
-
-
 def test_the_regime_market_of_a_seed_is_the_same_in_every_version():
     """Pinned: a figure made on ``--regimes`` can be remade (and a change to how the spells
     or the switching AR(1) are drawn fails here first)."""
     market = synthesize(2, 2, 3, 0, volatile_bars=60.0)
-    values = market.bars[["open", "high", "low", "close", "volume", "amount"]].to_numpy()
-    assert _digest(values) == "19bfa441f1c946d48de55d3cc8651e25c7bc2ae0dfab6f3006f425506e00ab55"
+    assert (
+        _bars_digest(market) == "19bfa441f1c946d48de55d3cc8651e25c7bc2ae0dfab6f3006f425506e00ab55"
+    )
     assert _digest(market.structure.volatile) == (
         "462a50f31e9b33e99231428f90e44beeac4c3654a6ef8941cbbdce5e342310a8"
     )
@@ -360,8 +361,6 @@ def test_structure_json_records_the_regimes(tmp_path):
         "volatile_share": s.volatile.mean(axis=0).tolist(),
         "sectors_csv": "planted",
     }
-    assert structure["volatile_phi"] == 0.0
-    assert structure["volatile_share"] == market.structure.volatile.mean(axis=0).tolist()
     assert 0.0 < np.mean(structure["volatile_share"]) < 1.0
 
 

@@ -196,7 +196,8 @@ class OptionGradientPlan:
             if p.grad is None or p.grad.shape != p.shape:
                 raise ValueError("every parameter needs a .grad tensor of its own shape")
         self._rows = torch.arange(0)
-        self._gathers: dict[tuple[bool, bool], torch.Tensor] = {}
+        # the one selection that is not a slice: the action bodies and the critic's
+        self._actions_and_critic = torch.tensor([*range(self.num_options), self.count - 1])
 
     def rows(self, n: int) -> torch.Tensor:
         """``arange(n)``, made once per size (an arange costs as much as a gather)."""
@@ -222,10 +223,7 @@ class OptionGradientPlan:
             return slice(0 if actions else m, None)
         if not actions:
             return slice(self.count - 1, None)
-        key = (actions, options)
-        if key not in self._gathers:
-            self._gathers[key] = torch.tensor([*range(m), self.count - 1])
-        return self._gathers[key]
+        return self._actions_and_critic
 
     def _forward(self, obs: torch.Tensor, actions: bool, options: bool) -> OptionForward:
         activation = torch.tanh if self.tanh else torch.relu
@@ -318,8 +316,8 @@ class OptionGradientPlan:
             _zero(self.std_param)
         else:  # softplus' derivative is the sigmoid
             torch.mul(d_std, torch.sigmoid(self.std_param), out=_grad(self.std_param))
-        # the termination heads (sigmoids) and π_O's logits, where their bodies ran
-        heads = [(self.value_weight, self.value_bias, top[-1], d_values)]
+        # the termination heads (sigmoids), where their bodies ran; then the linear heads
+        heads = []
         if forward.beta is None:
             assert d_beta is None and d_logits is None, "their bodies did not run"
             _zero(self.beta_weight, self.beta_bias, self.option_weight, self.option_bias)
@@ -332,9 +330,9 @@ class OptionGradientPlan:
                 d_pre = (d_beta * beta * (1.0 - beta)).T.unsqueeze(-1)  # (M, B, 1)
                 _batched_linear_backward(self.beta_weight, self.beta_bias, top[:m], d_pre)
                 d_top.append(torch.bmm(d_pre, self.beta_weight.mT))
-            heads.insert(0, (self.option_weight, self.option_bias, top[m], d_logits))
-        # π_O's logits and the critic: linear heads
-        for weight, bias, body, grad in heads:
+            heads.append((self.option_weight, self.option_bias, top[m], d_logits))
+        heads.append((self.value_weight, self.value_bias, top[-1], d_values))
+        for weight, bias, body, grad in heads:  # π_O's logits (where it ran) and the critic
             if grad is None:
                 _zero(weight, bias)
                 d_top.append(top.new_zeros(1, batch, width))
