@@ -166,3 +166,35 @@ def test_option_sampler_agrees_with_the_module(activation, batch, value_outputs,
     assert without.values is None
     for name in ("mean", "std", "beta", "option_logits"):
         np.testing.assert_array_equal(getattr(without, name), getattr(got, name), err_msg=name)
+
+
+def test_option_net_initialisation_is_dacs():
+    """Hidden layers orthogonal with gain 1, every head with gain 1e-3, zero biases, 4
+    options and tanh by default: β ≈ 0.5 and π_O ≈ uniform at the start (REFERENCE.md)."""
+    from seqpgm.rl.option_nets import OptionNet, ParallelMLP
+
+    torch.manual_seed(0)
+    net = OptionNet(7, 3, hidden=(16, 8))
+    assert net.num_options == 4 and net.activation == "tanh"
+    assert ParallelMLP(7, (16,), 2).activation == "tanh"
+    eye = torch.eye
+
+    def orthogonal_gain(w: torch.Tensor) -> float:  # w (out, in): the smaller Gram is g² I
+        w = w.detach()
+        gram = w @ w.T if w.shape[0] <= w.shape[1] else w.T @ w
+        gain = gram.diagonal().mean().sqrt()
+        torch.testing.assert_close(gram, gain**2 * eye(len(gram)), atol=1e-5, rtol=1e-4)
+        return float(gain)
+
+    for weight, bias in zip(net.bodies.weights, net.bodies.biases, strict=True):
+        for block in weight:  # (in, out): the transpose of nn.Linear's
+            assert orthogonal_gain(block.T) == pytest.approx(1.0, rel=1e-5)
+        assert not bias.any()
+    for block in net.mean_weight:
+        assert orthogonal_gain(block.T) == pytest.approx(1e-3, rel=1e-4)
+    for block in net.beta_weight:
+        assert orthogonal_gain(block.T) == pytest.approx(1e-3, rel=1e-4)
+    for head in (net.option_head, net.value_head):
+        assert orthogonal_gain(head.weight) == pytest.approx(1e-3, rel=1e-4)
+        assert not head.bias.any()
+    assert not net.mean_bias.any() and not net.beta_bias.any() and not net.std_param.any()
