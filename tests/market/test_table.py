@@ -72,6 +72,28 @@ def test_best_is_bold_per_dataset_and_metric_ties_included(runs):
     assert "**" not in " ".join(rows["majority class"])
 
 
+def test_each_feature_set_has_its_own_majority_baseline(tmp_path):
+    """The indicator set drops each day's warm-up bars, so its test samples, and the accuracy
+    of always answering the majority class, are not the market set's."""
+    data = "/x/synth/bars.parquet"
+    runs = [
+        _run(tmp_path / "a", "darnn", data, 0, 0.58, majority=0.48),
+        _run(tmp_path / "b", "darnn", data, 0, 0.57, majority=0.49, features="indicator"),
+        _run(tmp_path / "c", "lstm", data, 0, 0.59, majority=0.49, features="indicator"),
+    ]
+    rows = [
+        (row[0].removeprefix("| "), row[1], row[2])
+        for row in _rows(format_runs_table(read_runs(runs)))
+    ]
+    assert rows == [
+        ("Indicator", "majority class", "49.00"),
+        ("Indicator", "LSTM", "**59.00**"),
+        ("Indicator", "DARNN", "57.00"),
+        ("Market", "majority class", "48.00"),
+        ("Market", "DARNN", "58.00"),
+    ]
+
+
 def test_csv_and_latex(runs):
     lines = format_runs_table(read_runs(runs), "csv").splitlines()
     assert lines[0] == "data_set,model,dataset,metric,mean,std,n,best"

@@ -221,7 +221,7 @@ def test_demo_runs(tmp_path, capsys):
         [cell.strip() for cell in line.strip("|").split("|")[:2]] for line in table.splitlines()[2:]
     ]
     assert rows == [
-        ["", "majority class"],
+        ["Market", "majority class"],
         ["Market", "DARNN+MRFs: network alone"],
         ["Market", "DARNN+MRFs: two stages, no end-to-end"],
         ["Market", "DARNN+MRFs"],

@@ -3,11 +3,13 @@
 Every run is placed by what its own files say: the row by its ``config.json`` (feature set,
 model, and every other setting but the seed and the data), the column by the data source its
 ``config.json`` records; never by the name of its directory. Runs that agree on both (seeds)
-are pooled: mean ± sample std (n). The majority-class baseline of each dataset (the training
-days' majority class predicted for every test sample, from ``metrics.json``) gets a row of
-its own. For each dataset and metric the best model row is in bold (ties all bold). On
-request an MRF model's run also gives rows of its earlier stages (its network alone, the two
-stages before the end-to-end one), read from the same ``metrics.json``.
+are pooled: mean ± sample std (n). The majority-class baseline of each dataset and feature
+set (the training days' majority class predicted for every test sample, from
+``metrics.json``) gets a row of its own at the head of the feature set's rows: the indicator
+set has fewer test samples, the first bars of each day being the indicators' warm-up. For
+each dataset and metric the best model row is in bold (ties all bold). On request an MRF
+model's run also gives rows of its earlier stages (its network alone, the two stages before
+the end-to-end one), read from the same ``metrics.json``.
 """
 
 from __future__ import annotations
@@ -215,23 +217,39 @@ def _grid(results: list[RunResult]) -> tuple[list[str], list[tuple[str, str]], d
     """Datasets, rows (data set, label), cells and the bold flags."""
     datasets = sorted({r.dataset for r in results})
     keys = _row_keys(results)
-    rows: list[tuple[str, str]] = [("", MAJORITY)]
-    rows += [(_FEATURE_NAMES.get(k[0], k[0]), _row_label(k, keys)) for k in keys]
+    rows: list[tuple[str, str]] = []
+    majority_rows: dict[str, int] = {}  # feature set → the row of its majority baseline
+    key_rows: dict[_RowKey, int] = {}
+    for key in keys:
+        group = _FEATURE_NAMES.get(key[0], key[0])
+        if key[0] not in majority_rows:
+            majority_rows[key[0]] = len(rows)
+            rows.append((group, MAJORITY))
+        key_rows[key] = len(rows)
+        rows.append((group, _row_label(key, keys)))
     cells: dict[tuple[int, str, str], _Cell] = {}
     for d in datasets:
         mine = [r for r in results if r.dataset == d]
         for metric in METRICS:
-            # One test set, one baseline: runs differ in it only by their training split.
-            majority = sorted({r.majority[metric] for r in mine})
-            cells[0, d, metric] = _cell(majority)
-            for i, key in enumerate(keys, start=1):
+            # One test set per feature set (the indicators' warm-up bars leave samples out),
+            # one baseline each: runs differ in it only by their training split.
+            for features, i in majority_rows.items():
+                majority = sorted({r.majority[metric] for r in mine if r.features == features})
+                if majority:
+                    cells[i, d, metric] = _cell(majority)
+            for key, i in key_rows.items():
                 chosen = [r.metrics[metric] for r in mine if _row_key(r) == key]
                 if chosen:
                     cells[i, d, metric] = _cell(chosen)
     bold = {}
+    baselines = set(majority_rows.values())
     for d in datasets:
         for metric in METRICS:
-            means = {i: c.mean for (i, dd, m), c in cells.items() if dd == d and m == metric and i}
+            means = {
+                i: c.mean
+                for (i, dd, m), c in cells.items()
+                if dd == d and m == metric and i not in baselines
+            }
             best = max(means.values()) if means else None
             for i, mean in means.items():
                 bold[i, d, metric] = np.isclose(mean, best, rtol=0, atol=1e-9)
