@@ -44,7 +44,7 @@ def runs(tmp_path):
 
 
 def _rows(text):
-    return [line.removesuffix(" |").split(" | ") for line in text.splitlines()[2:]]
+    return [line[2:-2].split(" | ") for line in text.splitlines()[2:]]
 
 
 def test_runs_are_grouped_by_their_config_and_pooled_over_seeds(runs):
@@ -81,10 +81,7 @@ def test_each_feature_set_has_its_own_majority_baseline(tmp_path):
         _run(tmp_path / "b", "darnn", data, 0, 0.57, majority=0.49, features="indicator"),
         _run(tmp_path / "c", "lstm", data, 0, 0.59, majority=0.49, features="indicator"),
     ]
-    rows = [
-        (row[0].removeprefix("| "), row[1], row[2])
-        for row in _rows(format_runs_table(read_runs(runs)))
-    ]
+    rows = [tuple(row[:3]) for row in _rows(format_runs_table(read_runs(runs)))]
     assert rows == [
         ("Indicator", "majority class", "49.00"),
         ("Indicator", "LSTM", "**59.00**"),
