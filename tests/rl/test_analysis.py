@@ -127,6 +127,7 @@ def _config(**changes):
 
 
 HEADER = ",".join(PROGRESS_COLUMNS)
+BLANKS = "," * (len(PROGRESS_COLUMNS) - 3)  # the empty cells after step, task and kind
 
 
 @pytest.mark.parametrize(
@@ -144,25 +145,25 @@ HEADER = ",".join(PROGRESS_COLUMNS)
         (_config(), "step,kind\n1,episode\n", DataError, "lacks the column(s) episode_return"),
         (
             _config(),
-            f"{HEADER}\n5,Hopper-v5,update{',' * 10}\nabc,Hopper-v5,update{',' * 10}\n",
+            f"{HEADER}\n5,Hopper-v5,update{BLANKS}\nabc,Hopper-v5,update{BLANKS}\n",
             DataError,
             "progress.csv line 3: step must be a non-negative integer, got 'abc'",
         ),
         (
             _config(),
-            f"{HEADER}\n5,Hopper-v5,evaluation{',' * 10}\n",
+            f"{HEADER}\n5,Hopper-v5,evaluation{BLANKS}\n",
             DataError,
             "line 2: kind must be episode or update, got 'evaluation'",
         ),
         (
             _config(),
-            f"{HEADER}\n50,Hopper-v5,update{',' * 10}\n20,Hopper-v5,update{',' * 10}\n",
+            f"{HEADER}\n50,Hopper-v5,update{BLANKS}\n20,Hopper-v5,update{BLANKS}\n",
             DataError,
             "line 3: the step goes back from 50 to 20",
         ),
         (
             _config(),
-            f"{HEADER}\n50,Hopper-v5,episode,,10{',' * 8}\n",
+            f"{HEADER}\n50,Hopper-v5,episode,,10\n",
             DataError,
             "line 2: an episode row needs a finite episode_return, got ''",
         ),

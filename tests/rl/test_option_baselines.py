@@ -488,9 +488,9 @@ def test_dac_runs_both_mdps_five_epochs_each_in_random_order_with_their_own_targ
         store, calls = _captured_batches(agent)
         assert [epochs for *_, epochs in calls] == [5, 5]
         names = [names for _, _, names, _ in calls]
-        orders.append("high" if "skill_policy_loss" in names[0] else "low")
+        orders.append("high" if "high_policy_loss" in names[0] else "low")
         assert agent._last_stats["high_first"] == float(orders[-1] == "high")
-        batches = {("high" if "skill_policy_loss" in n else "low"): b for b, _, n, _ in calls}
+        batches = {("high" if "high_policy_loss" in n else "low"): b for b, _, n, _ in calls}
         high_adv, high_ret, low_adv, low_ret = two_stream_gae(
             store["reward"],
             store["done"],
@@ -516,7 +516,7 @@ def test_dac_losses_match_their_references():
     agent = _agent(DAC, CHAIN_TERMINATING, entropy_coef=0.05)
     _set(agent, beta=0.4, q=Q_DISTINCT)
     _, calls = _captured_batches(agent)
-    batches = {("high" if "skill_policy_loss" in n else "low"): (b, f) for b, f, n, _ in calls}
+    batches = {("high" if "high_policy_loss" in n else "low"): (b, f) for b, f, n, _ in calls}
     _perturbed(agent)
     high, high_loss = batches["high"]
     with torch.no_grad():

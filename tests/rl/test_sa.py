@@ -102,9 +102,7 @@ def test_update_hands_each_stream_to_its_loss(monkeypatch, analytic):
     stats = agent._update(batch)
     [minibatch] = seen  # 12 rows, one minibatch of 12, one epoch
     [(_, values)] = returned
-    assert stats == pytest.approx(
-        {**dict(zip(STAT_NAMES, values.tolist(), strict=True)), "policy_loss": values[1].item()}
-    )
+    assert stats == pytest.approx(dict(zip(STAT_NAMES, values.tolist(), strict=True)))
     rewards, dones = batch["reward"][:, 0].tolist(), batch["done"][:, 0].tolist()
     last = float(batch["last_value"][0])
     skill = _gae_by_hand(rewards, batch["arrival_value"][:, 0].tolist(), dones, last, 0.99, 0.95)

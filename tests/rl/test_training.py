@@ -9,6 +9,9 @@ import time
 import pytest
 import torch
 
+from seqpgm.rl.algos import ALGORITHMS
+from seqpgm.rl.training import PROGRESS_COLUMNS
+
 ENV = "InvertedPendulum-v5"
 
 
@@ -60,17 +63,12 @@ def test_short_run_writes_every_file(tmp_path, algo, small_config):
     assert config["hparams"]["rollout_length"] == (4 if algo == "oc" else 256)
     lines = (out / "progress.csv").read_text().splitlines()
     header = lines[0].split(",")
-    assert {
-        "step",
-        "task",
-        "kind",
-        "episode_return",
-        "episode_length",
-        "steps_per_second",
-        "skill_entropy",
-    } <= set(header)
+    stat_columns = ALGORITHMS[algo].progress_stats()
+    assert header == [*PROGRESS_COLUMNS, *stat_columns]
     rows = [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
     assert {r["kind"] for r in rows} == {"episode", "update"}
+    # every statistic of every update is written (none blank, none lost)
+    assert all(r[name] != "" for r in rows if r["kind"] == "update" for name in stat_columns)
     assert all(r["task"] == ENV for r in rows)
     assert sum(r["kind"] == "update" for r in rows) == 8
     skills = (out / "skills.csv").read_text().splitlines()
@@ -102,14 +100,19 @@ def test_short_run_writes_every_file(tmp_path, algo, small_config):
     assert "return over 3 episodes" in proc.stdout and "±" in proc.stdout
 
 
+WALL_CLOCK_COLUMNS = ("steps_per_second", "rollout_seconds", "update_seconds")
+
+
 def _progress_without_timing(path):
-    """progress.csv with the wall-clock column blanked (it differs between runs)."""
+    """progress.csv with the wall-clock columns blanked (they differ between runs)."""
     lines = path.read_text().splitlines()
-    column = lines[0].split(",").index("steps_per_second")
+    header = lines[0].split(",")
+    timing = [header.index(name) for name in WALL_CLOCK_COLUMNS]
     out = []
     for line in lines:
         cells = line.split(",")
-        cells[column] = ""
+        for column in timing:
+            cells[column] = ""
         out.append(cells)
     return out
 
@@ -359,7 +362,10 @@ def test_resume_takes_the_run_settings_from_config_json(tmp_path):
     assert notes == []  # a MuJoCo task: nothing to say
     config = json.loads((run / "config.json").read_text())
     assert config["exact_resume"] is True and config["resume_note"] is None
-    assert (config["checkpoint_every"], config["seed"], config["hparams"]) == (1, 3, TINY)
+    assert (config["checkpoint_every"], config["seed"]) == (1, 3)
+    # every setting is recorded, defaults included, so the run reads the same under later code
+    full = ALGORITHMS["ppo"].config_class.from_dict(TINY).to_dict()
+    assert config["hparams"] == full and full["rollout_length"] == 64 and len(full) > len(TINY)
     summary, notes = _quiet_train(out=run, resume=True, steps=256)
     assert notes == [f"resuming {run} at step 128 of 256"]
     assert summary["steps"] == 256 and summary["algo"] == "ppo" and summary["env"] == ENV

@@ -241,12 +241,10 @@ def test_resume_across_the_switch_is_bit_identical(reference, tmp_path, snapshot
     for key in a["model"]:
         assert torch.equal(a["model"][key], b["model"][key]), key
     assert a["env_id"] == b["env_id"] and a["frozen"] == b["frozen"]
-    strip = [
-        {k: v for k, v in r.items() if k != "steps_per_second"} for r in _rows(run / "progress.csv")
-    ]
+    timing = ("steps_per_second", "rollout_seconds", "update_seconds")  # wall-clock
+    strip = [{k: v for k, v in r.items() if k not in timing} for r in _rows(run / "progress.csv")]
     ref = [
-        {k: v for k, v in r.items() if k != "steps_per_second"}
-        for r in _rows(reference / "progress.csv")
+        {k: v for k, v in r.items() if k not in timing} for r in _rows(reference / "progress.csv")
     ]
     assert strip == ref
     assert (reference / "skills.csv").read_bytes() == (run / "skills.csv").read_bytes()

@@ -2,12 +2,14 @@
 
 A run directory holds
 
-* ``config.json`` — algorithm, environment, seed, steps, number of envs, hyper-parameters,
-  checkpoint cadence, and whether a resume is exact (``exact_resume``, with ``resume_note``
+* ``config.json`` — algorithm, environment, seed, steps, number of envs, every hyper-parameter
+  of the algorithm's config (defaults included, so that a run reads the same under any later
+  version of the code), checkpoint cadence, and whether a resume is exact (``exact_resume``, with ``resume_note``
   saying why not);
 * ``progress.csv`` — one row per finished episode (``kind = episode``) and per update
   (``kind = update``) with the global step, the ``task`` (environment id), returns, lengths,
-  losses, steps per second and skill entropy;
+  and a column for every statistic the algorithm's update returns, named as the algorithm
+  names it (DAC's ``high_value_loss`` and ``low_value_loss``, OC's ``termination_rate``, …);
 * ``skills.csv`` — (env, episode, t, skill) for every step of a hierarchical agent (SA and
   the option baselines, which add ``termination``: 1 where the option was chosen anew), for
   the interpretation tools (PPO's holds the header only);
@@ -58,21 +60,10 @@ if TYPE_CHECKING:
 
 __all__ = ["DEFAULT_CHECKPOINT_EVERY", "RunLogger", "evaluate", "load_hparams", "train"]
 
-PROGRESS_COLUMNS = [
-    "step",
-    "task",
-    "kind",
-    "episode_return",
-    "episode_length",
-    "steps_per_second",
-    "policy_loss",
-    "value_loss",
-    "entropy",
-    "skill_entropy",
-    "skill_policy_loss",
-    "approx_kl",
-    "clip_fraction",
-]
+PROGRESS_COLUMNS = ["step", "task", "kind", "episode_return", "episode_length"]
+"""The columns of every ``progress.csv``; each algorithm's update statistics follow them, one
+column each, named as the algorithm names them
+(:meth:`~seqpgm.rl.algos.base.OnPolicyAlgorithm.progress_stats`)."""
 SKILL_COLUMNS = ["env", "episode", "t", "skill"]
 
 
@@ -96,6 +87,15 @@ def load_hparams(path: str | os.PathLike[str] | None) -> dict[str, Any]:
     return data
 
 
+def _header(path: Path) -> list[str]:
+    """The column names in the first line of a CSV file."""
+    with open(path, newline="", encoding="utf-8") as handle:
+        header = next(csv.reader(handle), None)
+    if not header or header[: len(PROGRESS_COLUMNS)] != PROGRESS_COLUMNS:
+        raise DataError(f"{path} does not start with the columns {', '.join(PROGRESS_COLUMNS)}")
+    return header
+
+
 class RunLogger:
     """Writes progress.csv, skills.csv and TensorBoard events; shows a progress bar."""
 
@@ -107,6 +107,7 @@ class RunLogger:
         start_step: int,
         progress: bool,
         skill_columns: list[str] | None = None,
+        stat_columns: tuple[str, ...] = ("steps_per_second",),
     ) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
@@ -115,7 +116,10 @@ class RunLogger:
         self.skills_file = open(run_dir / "skills.csv", "a", newline="", encoding="utf-8")  # noqa: SIM115
         self.progress = csv.writer(self.progress_file)
         if self.progress_file.tell() == 0:
-            self.progress.writerow(PROGRESS_COLUMNS)
+            self.columns = [*PROGRESS_COLUMNS, *stat_columns]
+            self.progress.writerow(self.columns)
+        else:  # a resumed run keeps the columns it started with
+            self.columns = _header(run_dir / "progress.csv")
         if self.skills_file.tell() == 0:
             self.skills_file.write(",".join(skill_columns or SKILL_COLUMNS) + "\n")
         # purge_step drops events a killed run wrote after its last checkpoint
@@ -135,7 +139,7 @@ class RunLogger:
         self._recent: list[float] = []
 
     def episode(self, step: int, env_index: int, episode_return: float, length: int) -> None:
-        row = dict.fromkeys(PROGRESS_COLUMNS, "")
+        row = dict.fromkeys(self.columns, "")
         row.update(
             step=step,
             task=self.task,
@@ -149,9 +153,9 @@ class RunLogger:
         self._recent = [*self._recent, episode_return][-20:]
 
     def update(self, step: int, stats: dict[str, float]) -> None:
-        row = dict.fromkeys(PROGRESS_COLUMNS, "")
+        row = dict.fromkeys(self.columns, "")
         row.update(step=step, task=self.task, kind="update")
-        for key in PROGRESS_COLUMNS[5:]:
+        for key in self.columns[len(PROGRESS_COLUMNS) :]:
             if key in stats:
                 row[key] = f"{stats[key]:.6g}"
         self.progress.writerow(row.values())
@@ -446,7 +450,11 @@ def train(
     spec = spec or _new_spec(given, hparams, out)
     _check_spec(spec)
     # Everything that can be refused is refused before the directory is touched.
-    ALGORITHMS[spec.algo].config_class.from_dict(spec.hparams, where=f"{spec.algo} config")
+    resolved = ALGORITHMS[spec.algo].config_class.from_dict(
+        spec.hparams, where=f"{spec.algo} config"
+    )
+    if not resume:  # config.json records every setting, defaults included
+        spec = dataclasses.replace(spec, hparams=resolved.to_dict())
     pair = transfer_pair(spec.env) if is_transfer_id(spec.env) else None
     checkpoint = out / "checkpoint.pt"
     state = read_checkpoint(checkpoint) if resume and checkpoint.exists() else None
@@ -522,7 +530,15 @@ def _run(
     None when it ran to the end (``final.pt`` written)."""
     terminations = getattr(agent, "termination_field", None) is not None
     columns = SKILL_COLUMNS + (["termination"] if terminations else [])
-    logger = RunLogger(out, agent.env_id, spec.steps, agent.num_timesteps, progress, columns)
+    logger = RunLogger(
+        out,
+        agent.env_id,
+        spec.steps,
+        agent.num_timesteps,
+        progress,
+        columns,
+        agent.progress_stats(),
+    )
     (out / "checkpoints").mkdir(exist_ok=True)
 
     def save(name: str) -> dict[str, Any]:

@@ -43,6 +43,7 @@ class AHP(OptionBaseline):
     """``AHP("Hopper-v5", seed=0).learn(1_000_000)``; 4 options, 64-64 tanh bodies."""
 
     algo_name: ClassVar[str] = "ahp"
+    update_stats: ClassVar[tuple[str, ...]] = (*STAT_NAMES, "termination_rate")
 
     def _value_outputs(self) -> int:
         return self.config.num_options + 1  # U_O(s, o⁻) for o⁻ = 0 … M − 1, and the start

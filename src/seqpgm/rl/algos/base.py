@@ -49,6 +49,8 @@ CHECKPOINT_FORMAT = 2
 ACTIVATIONS = ("tanh", "relu")
 """Hidden-layer activations of the networks: tanh as DAC ran MuJoCo, ReLU as it ran dm_control
 (and as the thesis' SA networks, §3.5)."""
+ITERATION_STATS = ("rollout_steps", "steps_per_second", "rollout_seconds", "update_seconds")
+"""What :meth:`OnPolicyAlgorithm._iterate` adds to every update's statistics."""
 PREDICT_SEED_OFFSET = 2**32
 """``predict_generator`` is seeded with ``seed + PREDICT_SEED_OFFSET``: above every training seed
 (seeds lie below 2**32), so it never repeats the training stream of any run."""
@@ -176,6 +178,9 @@ class OnPolicyAlgorithm:
 
     config_class: ClassVar[type[OnPolicyConfig]] = OnPolicyConfig
     algo_name: ClassVar[str] = "base"
+    update_stats: ClassVar[tuple[str, ...]] = ()
+    """Every statistic an update returns besides :data:`ITERATION_STATS`, in the order
+    ``progress.csv`` gives them columns (:meth:`progress_stats`)."""
 
     def __init__(self, env: str, seed: int = 0, num_envs: int = 1, **hparams: Any) -> None:
         from seqpgm.rl.envs import env_state_support, make_env
@@ -215,6 +220,12 @@ class OnPolicyAlgorithm:
         self._episodes_done = np.zeros(num_envs, dtype=np.int64)
         self.recent_returns: list[float] = []
         self._logger: RolloutLogger | None = None
+
+    @classmethod
+    def progress_stats(cls) -> tuple[str, ...]:
+        """The names of every statistic an update of this algorithm returns: the columns
+        ``progress.csv`` gives them."""
+        return (*ITERATION_STATS, *cls.update_stats)
 
     # -- hooks for subclasses -------------------------------------------------------------------
     def _build(self) -> torch.nn.Module:

@@ -35,8 +35,9 @@ from seqpgm.rl.option_losses import mixture_probabilities, two_stream_gae
 
 __all__ = ["DAC", "DACConfig"]
 
-HIGH_STATS = ("skill_policy_loss", "high_value_loss", "skill_entropy", "high_approx_kl")
-LOW_STATS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+# each named for its MDP: the high one's π̂ and V(s, o⁻), the low one's π(a | s, o) and Q_O
+HIGH_STATS = ("high_policy_loss", "high_value_loss", "high_entropy", "high_approx_kl")
+LOW_STATS = ("low_policy_loss", "low_value_loss", "low_entropy", "low_approx_kl", "low_clip_fraction")
 MDPS = ("high", "low")
 TINY = torch.finfo(torch.float32).tiny  # log π̂ of an option whose probability underflowed
 
@@ -58,6 +59,12 @@ class DAC(OptionBaseline):
 
     config_class: ClassVar[type[OnPolicyConfig]] = DACConfig
     algo_name: ClassVar[str] = "dac"
+    update_stats: ClassVar[tuple[str, ...]] = (
+        *HIGH_STATS,
+        *LOW_STATS,
+        "high_first",
+        "termination_rate",
+    )
     config: DACConfig
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:

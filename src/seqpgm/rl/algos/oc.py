@@ -77,6 +77,7 @@ class OptionCritic(OptionBaseline):
 
     config_class: ClassVar[type[OnPolicyConfig]] = OptionCriticConfig
     algo_name: ClassVar[str] = "oc"
+    update_stats: ClassVar[tuple[str, ...]] = (*STAT_NAMES, "termination_rate", "gradient_steps")
     config: OptionCriticConfig
     acting_reads_values: ClassVar[bool] = True  # ε-greedy over Q_O
 

@@ -28,6 +28,7 @@ class PPO(OnPolicyAlgorithm):
 
     config_class: ClassVar[type[OnPolicyConfig]] = OnPolicyConfig
     algo_name: ClassVar[str] = "ppo"
+    update_stats: ClassVar[tuple[str, ...]] = STAT_NAMES
     net: ActorCritic
 
     def _build(self) -> ActorCritic:

@@ -65,6 +65,7 @@ class PPOC(OptionBaseline):
 
     config_class: ClassVar[type[OnPolicyConfig]] = PPOCConfig
     algo_name: ClassVar[str] = "ppoc"
+    update_stats: ClassVar[tuple[str, ...]] = (*STAT_NAMES, "termination_rate")
     config: PPOCConfig
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:

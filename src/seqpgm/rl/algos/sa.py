@@ -133,6 +133,7 @@ class SkillAction(HierarchicalAlgorithm):
 
     config_class: ClassVar[type[OnPolicyConfig]] = SkillActionConfig
     algo_name: ClassVar[str] = "sa"
+    update_stats: ClassVar[tuple[str, ...]] = STAT_NAMES
     option_field: ClassVar[str] = "skill"
     config: SkillActionConfig
     net: SkillActionNet
@@ -289,9 +290,7 @@ class SkillAction(HierarchicalAlgorithm):
             )
             return None, values
 
-        stats = self._train_epochs({"floats": floats, "skills": skills}, minibatch_loss, STAT_NAMES)
-        stats["policy_loss"] = stats["action_policy_loss"]
-        return stats
+        return self._train_epochs({"floats": floats, "skills": skills}, minibatch_loss, STAT_NAMES)
 
     def _minibatch_loss(self, batch: Minibatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Algorithm 1's loss on one minibatch through autograd, and the ``STAT_NAMES``
