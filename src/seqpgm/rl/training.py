@@ -4,8 +4,8 @@ A run directory holds
 
 * ``config.json`` — algorithm, environment, seed, steps, number of envs, every hyper-parameter
   of the algorithm's config (defaults included, so that a run reads the same under any later
-  version of the code), checkpoint cadence, and whether a resume is exact (``exact_resume``, with ``resume_note``
-  saying why not);
+  version of the code), checkpoint cadence, and whether a resume is exact
+  (``exact_resume``, with ``resume_note`` saying why not);
 * ``progress.csv`` — one row per finished episode (``kind = episode``) and per update
   (``kind = update``) with the global step, the ``task`` (environment id), returns, lengths,
   and a column for every statistic the algorithm's update returns, named as the algorithm

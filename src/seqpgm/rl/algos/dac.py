@@ -37,7 +37,13 @@ __all__ = ["DAC", "DACConfig"]
 
 # each named for its MDP: the high one's π̂ and V(s, o⁻), the low one's π(a | s, o) and Q_O
 HIGH_STATS = ("high_policy_loss", "high_value_loss", "high_entropy", "high_approx_kl")
-LOW_STATS = ("low_policy_loss", "low_value_loss", "low_entropy", "low_approx_kl", "low_clip_fraction")
+LOW_STATS = (
+    "low_policy_loss",
+    "low_value_loss",
+    "low_entropy",
+    "low_approx_kl",
+    "low_clip_fraction",
+)
 MDPS = ("high", "low")
 TINY = torch.finfo(torch.float32).tiny  # log π̂ of an option whose probability underflowed
 
