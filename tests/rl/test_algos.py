@@ -403,6 +403,8 @@ def test_dac_defaults():
         "hidden": [64, 64],
         "activation": "tanh",
         "num_threads": 1,
+        "time_limit": "bootstrap",
+        "value_target": "lambda_return",
     }
 
 

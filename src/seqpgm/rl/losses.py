@@ -2,10 +2,57 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
-__all__ = ["gae", "normalize_advantages", "ppo_clip_loss", "ppo_clip_loss_and_gradient"]
+__all__ = [
+    "DENSITY_EPS",
+    "density_log_prob",
+    "density_log_prob_slope",
+    "discounted_returns",
+    "gae",
+    "normalize_advantages",
+    "ppo_clip_loss",
+    "ppo_clip_loss_and_gradient",
+]
+
+DENSITY_EPS = 1e-5
+"""The ε of DAC's repository's PPO log-probability ``log(p + ε)`` (``log_prob =
+"density_plus_1e-5"``)."""
+_LOG_DENSITY_EPS = math.log(DENSITY_EPS)
+
+
+def density_log_prob(log_prob: torch.Tensor) -> torch.Tensor:
+    """``log(p + 1e-5)`` of the log-density ``log p``, as DAC's repository fed PPO's ratio for
+    PPOC, AHP and DAC's low MDP (p is the action *density*).
+
+    Its gradient is p/(p + ε) times that of ``log p`` (:func:`density_log_prob_slope`): ≈ 1
+    where p ≫ ε, ≈ 0 where p ≪ ε, as at initialisation with many action dimensions (a
+    17-dimensional unit Gaussian's density at a typical draw is ≈ 2.5e-8).
+    """
+    return torch.logaddexp(log_prob, torch.full_like(log_prob, _LOG_DENSITY_EPS))
+
+
+def density_log_prob_slope(log_prob: torch.Tensor) -> torch.Tensor:
+    """d density_log_prob / d log p = p / (p + ε), elementwise."""
+    return torch.sigmoid(log_prob - _LOG_DENSITY_EPS)
+
+
+def discounted_returns(
+    rewards: torch.Tensor, dones: torch.Tensor, bootstrap: torch.Tensor, gamma: float
+) -> torch.Tensor:
+    """Bootstrapped discounted returns ``R_t = r_t + γ (1 − d_t) R_{t+1}``, ``R_T`` the
+    bootstrap value (no GAE): OC's n-step returns, and the critic target of ``value_target =
+    "discounted_return"`` (DAC's repository's ``ret = r + γ·m·ret``). Shapes (T, N), (T, N),
+    (N,) → (T, N).
+
+    GAE with λ = 1 on zero values is exactly this recursion.
+    """
+    zeros = torch.zeros_like(rewards)
+    returns, _ = gae(rewards, zeros, dones, bootstrap, gamma, 1.0)
+    return returns
 
 
 def gae(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import torch
 
-from seqpgm.rl.losses import gae
+from seqpgm.rl.losses import discounted_returns, gae
 
 __all__ = [
     "ahp_log_prob",
@@ -100,19 +100,6 @@ def ahp_log_prob(
     log_b = torch.where(at_start, torch.zeros_like(log_b), log_b)
     chosen = option_log_probs.gather(1, option[:, None]).squeeze(1)
     return log_b + b * chosen + action_log_prob
-
-
-def discounted_returns(
-    rewards: torch.Tensor, dones: torch.Tensor, bootstrap: torch.Tensor, gamma: float
-) -> torch.Tensor:
-    """n-step returns of an A2C rollout: ``R_t = r_t + γ (1 − d_t) R_{t+1}``, ``R_T`` the
-    bootstrap value (no GAE). Shapes (T, N), (T, N), (N,) → (T, N).
-
-    GAE with λ = 1 on zero values is exactly this recursion.
-    """
-    zeros = torch.zeros_like(rewards)
-    returns, _ = gae(rewards, zeros, dones, bootstrap, gamma, 1.0)
-    return returns
 
 
 def two_stream_gae(

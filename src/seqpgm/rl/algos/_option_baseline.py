@@ -23,12 +23,13 @@ from numpy.typing import NDArray
 from seqpgm.errors import ConfigError
 from seqpgm.rl.algos._noise import NoiseStream
 from seqpgm.rl.algos._option_gradients import OptionGradientPlan
-from seqpgm.rl.algos.base import OnPolicyConfig
+from seqpgm.rl.algos.base import OnPolicyConfig, check_choice
 from seqpgm.rl.algos.options import HierarchicalAlgorithm
+from seqpgm.rl.losses import density_log_prob
 from seqpgm.rl.option_losses import mixture_probabilities
 from seqpgm.rl.option_nets import NumpyOptionOutputs, OptionNet, OptionOutputs, option_sampler
 
-__all__ = ["OPTION_FIELDS", "GradientStep", "OptionBaseline", "OptionBaselineConfig"]
+__all__ = ["LOG_PROBS", "OPTION_FIELDS", "GradientStep", "OptionBaseline", "OptionBaselineConfig"]
 
 AutogradLoss = Callable[[dict[str, torch.Tensor]], tuple[torch.Tensor, torch.Tensor]]
 """``loss(minibatch) -> (loss, stats)`` through autograd (each algorithm's reference)."""
@@ -49,17 +50,27 @@ OPTION_FIELDS = {
 """What a one-critic option update takes from the rollout: batch name → rollout field."""
 
 
+LOG_PROBS = ("exact", "density_plus_1e-5")
+"""``log_prob``: the action log-probability of PPO's ratio in PPOC, AHP (its joint
+probability) and DAC's low MDP. "exact" (default): the Gaussian's log-density;
+"density_plus_1e-5": log(p + 1e-5) of the density p, as DAC's repository
+(:func:`~seqpgm.rl.losses.density_log_prob`)."""
+
+
 @dataclass
 class OptionBaselineConfig(OnPolicyConfig):
-    """The PPO hyper-parameters plus the number of options (4, as DAC ran them)."""
+    """The PPO hyper-parameters plus the number of options (4, as DAC ran them) and the
+    log-probability of PPO's ratio (one of :data:`LOG_PROBS`)."""
 
     num_options: int = 4
+    log_prob: str = "exact"
 
     def validate(self) -> None:
         super().validate()
         value = self.num_options
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ConfigError(f"num_options must be a positive integer, got {value!r}")
+        check_choice(self, "log_prob", LOG_PROBS)
 
     def _check_coefficients(self, *names: str) -> None:
         for name in names:
@@ -201,6 +212,16 @@ class OptionBaseline(HierarchicalAlgorithm):
             return None, analytic_loss(plan, minibatch)
 
         return step
+
+    @property
+    def density_log_prob(self) -> bool:
+        """Whether PPO's ratio takes log(p + 1e-5) of the action density (``log_prob``)."""
+        return self.config.log_prob == "density_plus_1e-5"
+
+    def _ratio_log_prob(self, log_prob: torch.Tensor) -> torch.Tensor:
+        """The log-probability PPO's ratio takes, of the exact one ``log_prob``: itself, or
+        log(p + 1e-5) (``log_prob = "density_plus_1e-5"``)."""
+        return density_log_prob(log_prob) if self.density_log_prob else log_prob
 
     def _previous(self, previous: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(at_start, index) of rows with previous options ``previous`` (B,): where o⁻ is the

@@ -18,7 +18,11 @@ import torch
 import torch.nn.functional as F
 
 from seqpgm.rl.algos._backward import HALF_LOG_2PI, activation_backward
-from seqpgm.rl.losses import ppo_clip_loss_and_gradient
+from seqpgm.rl.losses import (
+    density_log_prob,
+    density_log_prob_slope,
+    ppo_clip_loss_and_gradient,
+)
 from seqpgm.rl.option_nets import OptionNet
 
 __all__ = [
@@ -123,12 +127,17 @@ def clipped_gaussian_terms(
     advantage: torch.Tensor,
     clip: float,
     entropy_coef: float,
+    density: bool = False,
 ) -> ClippedGaussian:
-    """The intra-option policy's PPO terms (PPOC, DAC's low MDP)."""
+    """The intra-option policy's PPO terms (PPOC, DAC's low MDP); ``density``: the ratio
+    takes log(p + 1e-5) of the density (``old_log_prob`` too), as DAC's repository."""
     gaussian = gaussian_terms(forward, option, rows, action)
+    log_prob = density_log_prob(gaussian.log_prob) if density else gaussian.log_prob
     policy_loss, kl, clipped, d_log_prob = ppo_clip_loss_and_gradient(
-        gaussian.log_prob, old_log_prob, advantage, clip
+        log_prob, old_log_prob, advantage, clip
     )
+    if density:  # the chain rule through log(p + ε): p/(p + ε)
+        d_log_prob = d_log_prob * density_log_prob_slope(gaussian.log_prob)
     entropy, d_std = gaussian_entropy_terms(forward, gaussian, option, d_log_prob, entropy_coef)
     return ClippedGaussian(
         policy_loss, kl, clipped, entropy, d_log_prob[:, None] * gaussian.d_mean, d_std

@@ -29,7 +29,7 @@ from seqpgm.rl.algos._option_gradients import (
     gaussian_terms,
     value_terms,
 )
-from seqpgm.rl.losses import ppo_clip_loss, ppo_clip_loss_and_gradient
+from seqpgm.rl.losses import density_log_prob_slope, ppo_clip_loss, ppo_clip_loss_and_gradient
 from seqpgm.rl.nets import gaussian_entropy, gaussian_log_prob
 from seqpgm.rl.option_losses import ahp_log_prob
 from seqpgm.rl.option_nets import OptionOutputs
@@ -64,7 +64,7 @@ class AHP(OptionBaseline):
         action_log_prob = gaussian_log_prob(action, out.mean[rows, option], std)
         log_probs = out.option_logits.log_softmax(-1)
         joint = ahp_log_prob(beta, log_probs, option, termination, at_start, action_log_prob)
-        return joint, std
+        return self._ratio_log_prob(joint), std
 
     def _complete_rollout(self, store: dict[str, torch.Tensor]) -> None:
         shape = store["option"].shape
@@ -124,8 +124,13 @@ class AHP(OptionBaseline):
         beta = out.beta[rows, prev_index]
         joint = ahp_log_prob(beta, option_log_probs, option, b, at_start, gaussian.log_prob)
         policy_loss, kl, clipped, d_joint = ppo_clip_loss_and_gradient(
-            joint, minibatch["old_log_prob"], minibatch["advantage"], c.clip_range
+            self._ratio_log_prob(joint),
+            minibatch["old_log_prob"],
+            minibatch["advantage"],
+            c.clip_range,
         )
+        if self.density_log_prob:  # the chain rule through log(p + ε): p/(p + ε)
+            d_joint = d_joint * density_log_prob_slope(joint)
         entropy, d_std = gaussian_entropy_terms(out, gaussian, option, d_joint, c.entropy_coef)
         # d joint / d logit_j = b·([j = o] − p_j)
         d_chosen = d_joint * b

@@ -38,10 +38,10 @@ from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.rl.algos._epochs import run_epochs
 from seqpgm.rl.algos._noise import NoiseStream, RolloutNoise
 from seqpgm.rl.algos._params import FlatParameters
-from seqpgm.rl.losses import gae, normalize_advantages
+from seqpgm.rl.losses import discounted_returns, gae, normalize_advantages
 from seqpgm.rl.normalize import RunningNormalizer
 
-__all__ = ["OnPolicyAlgorithm", "OnPolicyConfig", "RolloutLogger"]
+__all__ = ["OnPolicyAlgorithm", "OnPolicyConfig", "RolloutLogger", "check_choice"]
 
 CHECKPOINT_FORMAT = 2
 """2: hierarchical agents save their option state as ``extra["options"]`` (1: SA's
@@ -49,6 +49,16 @@ CHECKPOINT_FORMAT = 2
 ACTIVATIONS = ("tanh", "relu")
 """Hidden-layer activations of the networks: tanh as DAC ran MuJoCo, ReLU as it ran dm_control
 (and as the thesis' SA networks, §3.5)."""
+TIME_LIMITS = ("bootstrap", "terminal")
+"""``time_limit``: how a truncated step (an episode cut by the time limit, not terminated)
+enters every return and advantage. "bootstrap" (this project's default): its reward gets
+γ·V of the final observation, as a time limit is no end of the task; "terminal": no bootstrap,
+exactly as a termination, as the author's SA code and DAC's repository did."""
+VALUE_TARGETS = ("lambda_return", "discounted_return")
+"""``value_target``: the critic's regression target. "lambda_return" (default): GAE's
+λ-return, advantage + value; "discounted_return": the bootstrapped discounted return
+``R_t = r_t + γ (1 − d_t) R_{t+1}`` (R_T the last value), as DAC's repository's PPO-family
+agents."""
 ITERATION_STATS = ("rollout_steps", "steps_per_second", "rollout_seconds", "update_seconds")
 """What :meth:`OnPolicyAlgorithm._iterate` adds to every update's statistics."""
 PREDICT_SEED_OFFSET = 2**32
@@ -60,7 +70,9 @@ PREDICT_SEED_OFFSET = 2**32
 class OnPolicyConfig:
     """Hyper-parameters shared by the PPO-style algorithms (DAC's settings, thesis §3.5).
 
-    ``activation`` is that of every hidden layer (one of :data:`ACTIVATIONS`).
+    ``activation`` is that of every hidden layer (one of :data:`ACTIVATIONS`);
+    ``time_limit`` one of :data:`TIME_LIMITS`, ``value_target`` one of :data:`VALUE_TARGETS`
+    (the upstream codes' settings, docs/deviations.md).
     """
 
     learning_rate: float = 3e-4
@@ -78,6 +90,8 @@ class OnPolicyConfig:
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
     num_threads: int = 1
+    time_limit: str = "bootstrap"
+    value_target: str = "lambda_return"
 
     def validate(self) -> None:
         """Raise ConfigError for values outside their valid range."""
@@ -100,9 +114,12 @@ class OnPolicyConfig:
                 raise ConfigError(f"{name} must be a number ≥ 0, got {value!r}")
         if not self.hidden or any(not isinstance(w, int) or w < 1 for w in self.hidden):
             raise ConfigError(f"hidden must be positive layer widths, got {self.hidden!r}")
-        if not isinstance(self.activation, str) or self.activation not in ACTIVATIONS:
-            valid = " or ".join(repr(a) for a in ACTIVATIONS)
-            raise ConfigError(f"activation must be {valid}, got {self.activation!r}")
+        for name, choices in (
+            ("activation", ACTIVATIONS),
+            ("time_limit", TIME_LIMITS),
+            ("value_target", VALUE_TARGETS),
+        ):
+            check_choice(self, name, choices)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any], where: str = "config") -> OnPolicyConfig:
@@ -121,6 +138,14 @@ class OnPolicyConfig:
         return {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
         }
+
+
+def check_choice(config: object, name: str, choices: tuple[str, ...]) -> None:
+    """Raise ConfigError unless the field ``name`` of ``config`` is one of ``choices``."""
+    value = getattr(config, name)
+    if not isinstance(value, str) or value not in choices:
+        valid = " or ".join(repr(choice) for choice in choices)
+        raise ConfigError(f"{name} must be {valid}, got {value!r}")
 
 
 class RolloutLogger(Protocol):
@@ -319,8 +344,22 @@ class OnPolicyAlgorithm:
             for name, field in fields.items()
         }
         flat["advantage"] = normalize_advantages(advantages.reshape(size))
-        flat["return"] = returns.reshape(size)
+        flat["return"] = self._critic_targets(batch, returns).reshape(size)
         return flat
+
+    def _critic_targets(
+        self, batch: dict[str, torch.Tensor], lambda_returns: torch.Tensor
+    ) -> torch.Tensor:
+        """The critic's regression targets, shaped as ``lambda_returns`` (T, N) or (T, N, K):
+        GAE's λ-returns themselves, or (``value_target = "discounted_return"``) the rollout's
+        bootstrapped discounted returns, the same for every value stream."""
+        if self.config.value_target == "lambda_return":
+            return lambda_returns
+        returns = discounted_returns(
+            batch["reward"], batch["done"], batch["last_value"], self.config.gamma
+        )
+        extra = lambda_returns.dim() - returns.dim()
+        return returns.reshape(*returns.shape, *(1,) * extra).expand_as(lambda_returns)
 
     def _train_epochs(
         self,
@@ -458,6 +497,7 @@ class OnPolicyAlgorithm:
         obs_raw = self._obs
         # one draw per rollout from the generator instead of one per step
         noise = RolloutNoise(self._noise_streams(), length, n, self.generator)
+        bootstrap_cuts = self.config.time_limit == "bootstrap"
         self._start_rollout(length)
         with torch.no_grad():
             for t in range(length):
@@ -474,9 +514,10 @@ class OnPolicyAlgorithm:
                 rewards[t] = reward
                 self._track_episodes(rewards[t], done, logger, self.num_timesteps + (t + 1) * n)
                 # A time-limit end is not an end of the task: bootstrap it from the value of the
-                # final observation, which SAME_STEP autoreset delivers in infos["final_obs"].
+                # final observation, which SAME_STEP autoreset delivers in infos["final_obs"]
+                # (time_limit = "terminal": no bootstrap, as a termination).
                 cut = np.flatnonzero(np.logical_and(truncated, np.logical_not(terminated)))
-                if cut.size:
+                if cut.size and bootstrap_cuts:
                     final = np.stack([infos["final_obs"][i] for i in cut])
                     bootstrap = self._state_value(self._normalized(final, update=False), cut)
                     rewards[t, cut] += self.config.gamma * bootstrap.numpy()

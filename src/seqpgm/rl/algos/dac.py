@@ -83,7 +83,9 @@ class DAC(OptionBaseline):
         fields = {
             "high_log_prob": mixture[rows, option].clamp(min=TINY).log(),
             "high_value": (mixture * out.values).sum(-1),
-            "low_log_prob": gaussian_log_prob(action, out.mean[rows, option], out.std[option]),
+            "low_log_prob": self._ratio_log_prob(
+                gaussian_log_prob(action, out.mean[rows, option], out.std[option])
+            ),
             "low_value": out.values[rows, option],
         }
         for name, value in fields.items():
@@ -104,6 +106,8 @@ class DAC(OptionBaseline):
             c.gamma,
             c.gae_lambda,
         )
+        high_ret = self._critic_targets(batch, high_ret)
+        low_ret = self._critic_targets(batch, low_ret)
         size = high_adv.numel()
         common = {
             "obs": batch["obs"].reshape(size, -1),
@@ -163,7 +167,9 @@ class DAC(OptionBaseline):
         option = minibatch["option"]
         rows = torch.arange(option.numel())
         std = out.std[option]
-        log_prob = gaussian_log_prob(minibatch["action"], out.mean[rows, option], std)
+        log_prob = self._ratio_log_prob(
+            gaussian_log_prob(minibatch["action"], out.mean[rows, option], std)
+        )
         policy_loss, kl, clipped = ppo_clip_loss(
             log_prob, minibatch["old_log_prob"], minibatch["advantage"], c.clip_range
         )
@@ -232,6 +238,7 @@ class DAC(OptionBaseline):
             minibatch["advantage"],
             c.clip_range,
             c.entropy_coef,
+            self.density_log_prob,
         )
         value_loss, d_values = value_terms(
             out.values, rows, option, minibatch["return"], c.value_coef

@@ -56,6 +56,7 @@ class OptionCriticConfig(OptionBaselineConfig):
 
     rollout_length: int = 5  # redefined
     entropy_coef: float = 0.01  # redefined: on the intra-option Gaussian
+    value_target: str = "discounted_return"  # redefined: n-step returns, what OC regresses on
     epsilon: float = 0.1
     termination_reg: float = 0.01
     target_sync_steps: int = 1000
@@ -64,6 +65,16 @@ class OptionCriticConfig(OptionBaselineConfig):
     def validate(self) -> None:
         super().validate()
         self._check_coefficients("termination_reg")
+        if self.value_target != "discounted_return":
+            raise ConfigError(
+                "oc regresses Q_O on the n-step discounted returns of its 5-step rollouts (no "
+                f"GAE): value_target must be 'discounted_return', got {self.value_target!r}"
+            )
+        if self.log_prob != "exact":
+            raise ConfigError(
+                "oc has no PPO ratio: log_prob (the ratio's log-probability of ppoc, ahp and "
+                f"dac) must be 'exact', got {self.log_prob!r}"
+            )
         if not isinstance(self.epsilon, int | float) or not 0 <= self.epsilon <= 1:
             raise ConfigError(f"epsilon must be in [0, 1], got {self.epsilon!r}")
         for name in ["target_sync_steps", "iteration_rollouts"]:

@@ -75,7 +75,7 @@ class PPOC(OptionBaseline):
         rows = torch.arange(option.numel())
         action = store["action"].reshape(-1, self.action_dim)
         log_prob = gaussian_log_prob(action, out.mean[rows, option], out.std[option])
-        store["log_prob"] = log_prob.reshape(shape)
+        store["log_prob"] = self._ratio_log_prob(log_prob).reshape(shape)
         store["value"] = out.values[rows, option].reshape(shape)
 
     def _state_value(self, obs: torch.Tensor, env_index: NDArray[np.int64]) -> torch.Tensor:
@@ -95,7 +95,9 @@ class PPOC(OptionBaseline):
         option, prev = minibatch["option"], minibatch["prev_option"]
         rows = torch.arange(option.numel())
         std = out.std[option]
-        log_prob = gaussian_log_prob(minibatch["action"], out.mean[rows, option], std)
+        log_prob = self._ratio_log_prob(
+            gaussian_log_prob(minibatch["action"], out.mean[rows, option], std)
+        )
         advantage = minibatch["advantage"]
         policy_loss, kl, clipped = ppo_clip_loss(
             log_prob, minibatch["old_log_prob"], advantage, c.clip_range
@@ -142,6 +144,7 @@ class PPOC(OptionBaseline):
             advantage,
             c.clip_range,
             c.entropy_coef,
+            self.density_log_prob,
         )
         option_log_probs = out.option_logits.log_softmax(-1)
         option_probs = option_log_probs.exp()

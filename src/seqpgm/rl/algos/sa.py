@@ -243,7 +243,7 @@ class SkillAction(HierarchicalAlgorithm):
         flat = {k: v.reshape(size, *v.shape[2:]) for k, v in batch.items() if k != "last_value"}
         skill_adv = normalize_advantages(skill_adv.reshape(size))
         action_adv = normalize_advantages(action_adv.reshape(size))
-        action_returns = action_returns.reshape(size)
+        action_returns = self._critic_targets(batch, action_returns).reshape(size)
         # the hand-written gradient covers the thesis form with the one-skill critic
         analytic = self.analytic_gradients and self.net.is_thesis_form and not c.wide_value
         plan = GradientPlan(self.net) if analytic else None
