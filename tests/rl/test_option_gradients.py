@@ -313,3 +313,47 @@ def test_a_plan_needs_gradient_tensors():
     net = OptionNet(OBS, ACT, M)
     with pytest.raises(ValueError, match=r"\.grad"):
         OptionGradientPlan(net)
+
+
+def _density_minibatch(agent, exact_log_prob_of):
+    """A minibatch whose action densities p straddle the ε of log(p + ε), so that the chain
+    factor p/(p + ε) ranges from ≈ 0 to ≈ 1; old log-probabilities in the density form."""
+    from seqpgm.rl.losses import density_log_prob, density_log_prob_slope
+
+    batch = _minibatch(agent)
+    batch["action"] = batch["action"] * 3.0  # far from the means: small densities
+    exact = exact_log_prob_of(batch)
+    slope = density_log_prob_slope(exact)
+    assert (slope < 0.1).any() and (slope > 0.9).any()
+    g = torch.Generator().manual_seed(5)
+    noise = 0.3 * torch.randn(exact.shape, generator=g, dtype=exact.dtype)
+    batch["old_log_prob"] = density_log_prob(exact) + noise
+    return batch
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_ppoc_with_the_density_log_prob(activation):
+    agent = _agent(PPOC, activation, entropy_coef=0.02, log_prob="density_plus_1e-5")
+    exact = _gaussian_old_log_prob(agent)
+    _check(agent, agent._minibatch_loss, agent._analytic_loss, _density_minibatch(agent, exact))
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_ahp_with_the_density_log_prob(activation):
+    agent = _agent(AHP, activation, entropy_coef=0.03, log_prob="density_plus_1e-5")
+
+    def exact(batch):
+        agent.config.log_prob = "exact"
+        try:
+            return _ahp_old_log_prob(agent)(batch)
+        finally:
+            agent.config.log_prob = "density_plus_1e-5"
+
+    _check(agent, agent._minibatch_loss, agent._analytic_loss, _density_minibatch(agent, exact))
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_dac_low_with_the_density_log_prob(activation):
+    agent = _agent(DAC, activation, entropy_coef=0.02, log_prob="density_plus_1e-5")
+    exact = _gaussian_old_log_prob(agent)
+    _check(agent, agent._low_loss, agent._analytic_low_loss, _density_minibatch(agent, exact))
