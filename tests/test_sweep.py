@@ -204,6 +204,7 @@ rollout_length = 64
         "steps": 5000,
         "num_envs": 2,
         "hparams": {"rollout_length": 64, "num_skills": 3},
+        "preset": None,
         "snapshot_every": 1000,
         "checkpoint_every": 5,
     }
@@ -245,7 +246,7 @@ GRID = '[grid]\nenvs = ["InvertedPendulum-v5"]\nalgos = ["ppo"]\nseeds = [0]\nst
         (GRID.replace("= 100", "= 0"), r"grid.steps must be an integer ≥ 1"),
         (GRID + "[hparams]\nrollout_lenght = 3\n", r"hyper-parameters of ppo .*rollout_length"),
         (GRID + "[hparams]\nepochs = 0\n", "epochs must be a positive integer"),
-        (GRID + "[hparams.sa]\nnum_skills = 2\n", "unknown algorithm of the grid 'sa'"),
+        (GRID + "[hparams.sa]\nnum_skills = 2\n", "unknown entry of the grid 'sa'"),
         (GRID + '[num_envs]\n"Hopper-v5" = 2\n', "unknown grid name 'Hopper-v5'"),
         ("[grid\n", "not valid TOML"),
         (GRID.replace('"InvertedPendulum-v5"', '"dmc:a/b", "dmc-a/b"'), "same run directory"),

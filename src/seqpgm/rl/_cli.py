@@ -10,6 +10,7 @@ import typer
 
 from seqpgm._util.sweep_options import Address, Backend, SweepBackend, Workers
 from seqpgm.rl._registry import ALGORITHM_PATHS
+from seqpgm.rl.presets import PRESETS
 
 app = typer.Typer(
     rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
@@ -20,6 +21,7 @@ app = typer.Typer(
 
 # the --algo choices: the algorithm registry's names, without importing the algorithms
 Algo = StrEnum("Algo", {name: name for name in ALGORITHM_PATHS})  # type: ignore[misc]
+PresetName = StrEnum("PresetName", {name: name for name in PRESETS})  # type: ignore[misc]
 
 
 @app.command("train")
@@ -43,7 +45,24 @@ def train_command(
         int | None, typer.Option(help="Parallel environments, async when > 1 (default: 1).")
     ] = None,
     config: Annotated[
-        Path | None, typer.Option(help="TOML or JSON file of hyper-parameters.")
+        Path | None,
+        typer.Option(
+            help="TOML or JSON file of hyper-parameters: any field of the algorithm's config, "
+            "e.g. time_limit = 'bootstrap' (default) | 'terminal' (a time-limit end as a "
+            "termination, as the upstream codes), value_target = 'lambda_return' (default) | "
+            "'discounted_return' (PPO family), log_prob = 'exact' (default) | "
+            "'density_plus_1e-5' (PPOC, AHP, DAC's ratio as DAC's repository); "
+            "docs/deviations.md."
+        ),
+    ] = None,
+    preset: Annotated[
+        PresetName | None,
+        typer.Option(
+            help="Named settings under --config's: 'author' (SA as the author's code: skill "
+            "entropy 0.01, two-token query, state-dependent std, time limit terminal, the "
+            "author's env counts) or 'upstream' (the baselines as DAC's repository: time "
+            "limit terminal, discounted-return targets, log(p + 1e-5)); --resume: the run's."
+        ),
     ] = None,
     resume: Annotated[
         bool,
@@ -80,6 +99,7 @@ def train_command(
         progress,
         checkpoint_every=checkpoint_every,
         echo=lambda message: typer.echo(f"seqpgm: {message}", err=True),
+        preset=preset.value if preset is not None else None,
     )
     typer.echo(_summary_line(summary))
 

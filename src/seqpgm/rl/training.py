@@ -212,9 +212,10 @@ _DEFAULTS: dict[str, Any] = {
     "num_envs": 1,
     "snapshot_every": 100_000,
     "checkpoint_every": DEFAULT_CHECKPOINT_EVERY,
+    "preset": None,
 }
 # what config.json records about a run, besides the step count and the hyper-parameters
-_FIXED = ("algo", "env", "seed", "num_envs", "snapshot_every", "checkpoint_every")
+_FIXED = ("algo", "env", "seed", "num_envs", "snapshot_every", "checkpoint_every", "preset")
 
 
 @dataclass(frozen=True)
@@ -231,6 +232,7 @@ class RunSpec:
     checkpoint_every: int
     exact_resume: bool = True
     resume_note: str | None = None
+    preset: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         from seqpgm import __version__
@@ -241,6 +243,7 @@ class RunSpec:
             "seed": self.seed,
             "steps": self.steps,
             "num_envs": self.num_envs,
+            "preset": self.preset,
             "hparams": self.hparams,
             "snapshot_every": self.snapshot_every,
             "checkpoint_every": self.checkpoint_every,
@@ -281,6 +284,15 @@ def _new_spec(given: dict[str, Any], hparams: dict[str, Any], out: Path) -> RunS
     if given["env"] is None:
         raise InputError("--env is required for a new run (only --resume reads it from the run)")
     values = {key: _DEFAULTS[key] if given[key] is None else given[key] for key in _DEFAULTS}
+    if values["preset"] is not None:  # the preset fills what the run does not set itself
+        from seqpgm.rl.presets import preset_settings
+
+        preset_hparams, preset_envs = preset_settings(
+            values["preset"], values["algo"], given["env"]
+        )
+        hparams = {**preset_hparams, **hparams}
+        if given["num_envs"] is None:
+            values["num_envs"] = preset_envs
     return RunSpec(env=given["env"], hparams=dict(hparams), **values)
 
 
@@ -304,6 +316,7 @@ def _saved_spec(out: Path) -> RunSpec:
             checkpoint_every=saved.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY),
             exact_resume=saved.get("exact_resume", True),
             resume_note=saved.get("resume_note"),
+            preset=saved.get("preset"),
         )
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
         raise DataError(f"{config_path} cannot be read as a run's config: {exc!r}") from None
@@ -391,6 +404,7 @@ def train(
     progress: bool = True,
     checkpoint_every: int | None = None,
     echo: Callable[[str], None] = _to_stderr,
+    preset: str | None = None,
 ) -> dict[str, Any]:
     """Train one agent and write its run directory (see the module docstring).
 
@@ -407,6 +421,10 @@ def train(
     hparams : dict, optional
         Fields of the algorithm's config (see :func:`load_hparams`); with ``resume``, those
         given must equal the run's.
+    preset : str, optional
+        A named preset of :mod:`seqpgm.rl.presets` (``"author"`` for SA, ``"upstream"`` for
+        the baselines): its settings, and its env count where ``num_envs`` is None, under
+        those of ``hparams``; recorded in ``config.json`` (a resume keeps it).
     resume : bool
         Continue the run in ``out`` from its last checkpoint.
     progress : bool
@@ -444,6 +462,7 @@ def train(
         "num_envs": num_envs,
         "snapshot_every": snapshot_every,
         "checkpoint_every": checkpoint_every,
+        "preset": preset,
     }
     hparams = dict(hparams or {})
     spec = _resumed_spec(_saved_spec(out), given, hparams) if resume else None

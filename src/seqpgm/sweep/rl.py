@@ -16,14 +16,23 @@ The config (``experiments/mujoco.toml`` is one)::
     [num_envs_by_algo]          # optional: per algorithm, overriding [num_envs]
     ppo = 1
 
+    [seeds_by_algo]             # optional: per algorithm, instead of grid.seeds
+    ppo = [0, 1, 2]
+
     [hparams]                   # optional: hyper-parameters of every algorithm …
     rollout_length = 2048
     [hparams.sa]                # … and of one, overriding them
     num_skills = 4
 
-A run is named ``ENV_ALGO_sSEED`` (``HalfCheetah-v5_sa_s0``, ``dmc-cheetah-run_ppo_s1``) and
-is an ordinary ``rl train`` run directory; runs start seed by seed, so that a grid stopped
-early has every (env, algo) pair at least once.
+An entry of ``algos`` may name a preset of :mod:`seqpgm.rl.presets` as ``ALGO+PRESET``
+(``"sa+author"``, ``"dac+upstream"``): the algorithm with the preset's settings (under
+``[hparams]``'s) and env counts (under ``[num_envs_by_algo]``'s, over ``[num_envs]``'s); the
+other tables key it by the whole entry (``[hparams."sa+author"]``).
+
+A run is named ``ENV_ENTRY_sSEED`` (``HalfCheetah-v5_sa_s0``, ``Swimmer-v5_sa+author_s1``,
+``dmc-cheetah-run_ppo_s1``) and is an ordinary ``rl train`` run directory; runs start seed by
+seed, then env by env in the order given, so that a grid stopped early has every (env, entry)
+pair at least once.
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ from typing import Any
 
 from seqpgm._util.keys import check_known_keys
 from seqpgm.errors import ConfigError, SeqpgmError
+from seqpgm.rl.presets import PRESETS, preset_settings
 from seqpgm.sweep.plan import (
     SweepPlan,
     SweepRun,
@@ -48,7 +58,7 @@ from seqpgm.sweep.plan import (
 
 __all__ = ["plan_rl_sweep", "read_rl_results", "train_run"]
 
-_TABLES = ("grid", "num_envs", "num_envs_by_algo", "hparams")
+_TABLES = ("grid", "num_envs", "num_envs_by_algo", "seeds_by_algo", "hparams")
 _GRID_REQUIRED = ("envs", "algos", "seeds", "steps")
 _RESULT_COLUMNS = ("steps", "episodes", "final_return")
 _LAST_EPISODES = 20  # the final return of tables 3.1-3.2: the mean of the last 20 episodes
@@ -83,35 +93,52 @@ def plan_rl_sweep(config: Path, out: Path) -> SweepPlan:
         )
     check_known_keys(grid, [*_GRID_REQUIRED, *defaults], f"{where}: [grid]")
     envs = _names(grid["envs"], f"{where}: grid.envs")
-    algos = _algos(grid["algos"], f"{where}: grid.algos")
+    entries = _algos(grid["algos"], f"{where}: grid.algos")
     seeds = _seeds(grid["seeds"], f"{where}: grid.seeds")
+    seeds_by_algo = _table(tables, "seeds_by_algo", where)
+    check_known_keys(seeds_by_algo, entries, f"{where}: [seeds_by_algo]", what="grid name")
+    entry_seeds = {
+        entry: _seeds(seeds_by_algo[entry], f"{where}: seeds_by_algo.{entry!r}")
+        if entry in seeds_by_algo
+        else seeds
+        for entry in entries
+    }
     steps = _positive_int(grid["steps"], f"{where}: grid.steps")
     every = {
         key: _positive_int(grid.get(key, value), f"{where}: grid.{key}")
         for key, value in defaults.items()
     }
     num_envs = _per_name(tables, "num_envs", envs, where)
-    num_envs_by_algo = _per_name(tables, "num_envs_by_algo", algos, where)
-    hparams = _hparams(tables, algos, where)
+    num_envs_by_algo = _per_name(tables, "num_envs_by_algo", entries, where)
+    hparams = _hparams(tables, entries, where)
     _check_distinct_names(envs, where)
     _check_envs(envs, where)
 
     runs = []
-    for seed in seeds:
+    all_seeds = sorted({seed for values in entry_seeds.values() for seed in values})
+    for seed in all_seeds:
         for env in envs:
-            for algo in algos:
+            for entry in entries:
+                if seed not in entry_seeds[entry]:
+                    continue
+                algo, preset = split_entry(entry)
+                entry_hparams, entry_envs = dict(hparams[entry]), num_envs.get(env, 1)
+                if preset is not None:
+                    preset_hparams, entry_envs = preset_settings(preset, algo, env)
+                    entry_hparams = {**preset_hparams, **entry_hparams}
                 arguments = {
                     "algo": algo,
                     "env": env,
                     "seed": seed,
                     "steps": steps,
-                    "num_envs": num_envs_by_algo.get(algo, num_envs.get(env, 1)),
-                    "hparams": hparams[algo],
+                    "num_envs": num_envs_by_algo.get(entry, entry_envs),
+                    "hparams": entry_hparams,
+                    "preset": preset,
                     **every,
                 }
-                name = run_name(env, algo, f"s{seed}")
+                name = run_name(env, entry, f"s{seed}")
                 finished = _existing_run(out / name, arguments)
-                threads = int(hparams[algo].get("num_threads", 1))
+                threads = int(entry_hparams.get("num_threads", 1))
                 cpus = max(arguments["num_envs"], threads)
                 runs.append(SweepRun(name, f"{__name__}:train_run", arguments, cpus, finished))
     return SweepPlan(runs, _RESULT_COLUMNS, read_rl_results, source=where)
@@ -181,12 +208,26 @@ def _names(values: Any, where: str) -> list[str]:
     return list(values)
 
 
+def split_entry(entry: str) -> tuple[str, str | None]:
+    """(algorithm, preset or None) of a grid entry ``ALGO`` or ``ALGO+PRESET``."""
+    algo, _, preset = entry.partition("+")
+    return algo, preset or None
+
+
 def _algos(values: Any, where: str) -> list[str]:
     from seqpgm.rl._registry import ALGORITHM_PATHS
 
-    algos = _names(values, where)
-    check_known_keys(algos, ALGORITHM_PATHS, where, what="algorithm")
-    return algos
+    entries = _names(values, where)
+    check_known_keys([split_entry(e)[0] for e in entries], ALGORITHM_PATHS, where, "algorithm")
+    for entry in entries:
+        algo, preset = split_entry(entry)
+        if preset is not None:
+            check_known_keys([preset], PRESETS, f"{where}: {entry!r}", what="preset")
+            try:
+                preset_settings(preset, algo, "")
+            except ConfigError as exc:
+                raise ConfigError(f"{where}: {entry!r}: {exc}") from None
+    return entries
 
 
 def _seeds(values: Any, where: str) -> list[int]:
@@ -222,31 +263,35 @@ def _per_name(tables: dict[str, Any], name: str, valid: list[str], where: str) -
     return {key: _positive_int(value, f"{where}: {name}.{key!r}") for key, value in table.items()}
 
 
-def _hparams(tables: dict[str, Any], algos: list[str], where: str) -> dict[str, dict[str, Any]]:
-    """Each algorithm's hyper-parameters: [hparams]'s plain keys, then its own sub-table;
-    checked against its config class."""
+def _hparams(tables: dict[str, Any], entries: list[str], where: str) -> dict[str, dict[str, Any]]:
+    """Each grid entry's hyper-parameters: [hparams]'s plain keys, then its own sub-table
+    (keyed by the entry, ``[hparams."sa+author"]`` for a preset's); checked, with the preset's
+    settings under them, against the algorithm's config class."""
     from seqpgm.rl._registry import ALGORITHM_PATHS
     from seqpgm.rl.algos import ALGORITHMS
 
     table = _table(tables, "hparams", where)
-    shared = {key: value for key, value in table.items() if key not in ALGORITHM_PATHS}
+    tabled = set(ALGORITHM_PATHS) | set(entries)
+    shared = {key: value for key, value in table.items() if key not in tabled}
     for key, value in shared.items():
         if isinstance(value, dict):
-            check_known_keys([key], algos, f"{where}: [hparams.{key}]", what="algorithm")
-    by_algo = {key: value for key, value in table.items() if key in ALGORITHM_PATHS}
-    check_known_keys(by_algo, algos, f"{where}: [hparams] sub-tables", what="algorithm of the grid")
+            check_known_keys([key], entries, f"{where}: [hparams.{key}]", what="grid entry")
+    by_entry = {key: value for key, value in table.items() if key in tabled}
+    check_known_keys(by_entry, entries, f"{where}: [hparams] sub-tables", what="entry of the grid")
     merged = {}
-    for algo in algos:
-        own = by_algo.get(algo, {})
+    for entry in entries:
+        own = by_entry.get(entry, {})
         if not isinstance(own, dict):
             raise ConfigError(
-                f"{where}: hparams.{algo} must be a table ([hparams.{algo}]), got {own!r}"
+                f"{where}: hparams.{entry} must be a table ([hparams.{entry}]), got {own!r}"
             )
         values = {**shared, **own}
+        algo, preset = split_entry(entry)
+        checked = {**preset_settings(preset, algo, "")[0], **values} if preset else values
         ALGORITHMS[algo].config_class.from_dict(
-            values, where=f"{where}: hyper-parameters of {algo}"
+            checked, where=f"{where}: hyper-parameters of {entry}"
         )
-        merged[algo] = values
+        merged[entry] = values
     return merged
 
 
@@ -279,7 +324,7 @@ def _check_distinct_names(envs: list[str], where: str) -> None:
         seen[name] = env
 
 
-_COMPARED = ("algo", "env", "seed", "num_envs", "snapshot_every", "checkpoint_every")
+_COMPARED = ("algo", "env", "seed", "num_envs", "snapshot_every", "checkpoint_every", "preset")
 
 
 def _existing_run(run_dir: Path, arguments: dict[str, Any]) -> bool:
@@ -292,7 +337,8 @@ def _existing_run(run_dir: Path, arguments: dict[str, Any]) -> bool:
         return False
     try:
         saved = json.loads(config_path.read_text(encoding="utf-8"))
-        differ = [key for key in _COMPARED if saved[key] != arguments[key]]
+        # older runs lack "preset": they ran none
+        differ = [key for key in _COMPARED if saved.get(key) != arguments[key]]
         config_class = ALGORITHMS[arguments["algo"]].config_class
         if not differ and config_class.from_dict(saved["hparams"] or {}).to_dict() != (
             config_class.from_dict(arguments["hparams"]).to_dict()

@@ -136,7 +136,7 @@ def load_runs(
     labelled: set[str] = set()
     for path in paths:
         config = read_config(path)
-        label, used = _label(config["algo"], config["hparams"], labels)
+        label, used = _label(config["algo"], config["hparams"], labels, config["preset"])
         labelled |= used
         run = Run(
             path=path,
@@ -200,6 +200,10 @@ def read_config(directory: Path) -> dict[str, Any]:
     if not isinstance(hparams, dict):
         raise DataError(f"{path}: 'hparams' must be an object, got {hparams!r:.60}")
     config["hparams"] = hparams
+    preset = config.get("preset")  # older runs lack it: no preset
+    if preset is not None and (not isinstance(preset, str) or not preset):
+        raise DataError(f"{path}: 'preset' must be a preset's name or null, got {preset!r:.60}")
+    config["preset"] = preset
     return config
 
 
@@ -259,14 +263,18 @@ def _read_progress(path: Path) -> pd.DataFrame:
     )
 
 
-def _label(algo: str, hparams: dict[str, Any], label_by: list[str]) -> tuple[str, set[str]]:
-    """The algorithm, with the values of those ``label_by`` names that it has; and those
-    names."""
+def _label(
+    algo: str, hparams: dict[str, Any], label_by: list[str], preset: str | None = None
+) -> tuple[str, set[str]]:
+    """The algorithm (``ALGO+PRESET`` for a run of a preset), with the values of those
+    ``label_by`` names that it has (a hyper-parameter, or ``preset``); and those names."""
     values = _default_hparams(algo) if label_by else {}
     values.update(hparams)
+    values["preset"] = preset or "none"
     used = [name for name in label_by if name in values]
     parts = [f"{name}={values[name]}" for name in used]
-    return (f"{algo} [{', '.join(parts)}]" if parts else algo), set(used)
+    name = algo if preset is None else f"{algo}+{preset}"
+    return (f"{name} [{', '.join(parts)}]" if parts else name), set(used)
 
 
 def _default_hparams(algo: str) -> dict[str, Any]:
