@@ -157,19 +157,37 @@ def test_grouped_names_may_be_numbers():
 
 def test_baselines_by_hand():
     truth = np.array([1, 1, 1, 0])
-    out = baselines(truth, majority_up=False)
-    assert out["majority"] == {"predicts": "not up", **binary_metrics(truth, [0, 0, 0, 0])}
-    assert out["majority"]["accuracy"] == 0.25
+    out = baselines(truth)
+    # the best constant answer on these samples: their majority, 'up'
+    assert out["majority"] == {
+        "predicts": "up", "chosen_on": "the samples scored", **binary_metrics(truth, [1, 1, 1, 1]),
+    }  # fmt: skip
+    assert out["majority"]["accuracy"] == 0.75
     assert out["always_up"] == binary_metrics(truth, [1, 1, 1, 1])
     assert out["always_up"]["accuracy"] == 0.75 and out["always_up"]["recall"] == 1.0
-    up = baselines(truth, majority_up=True)
-    assert up["majority"]["predicts"] == "up" and up["majority"]["accuracy"] == 0.75
-    assert baselines([], True)["always_up"]["n"] == 0
+    assert "training_majority" not in out
+    down = baselines(1 - truth, training_majority="up")
+    assert down["majority"]["predicts"] == "not up" and down["majority"]["accuracy"] == 0.75
+    # the training days' majority is recorded, scored on these samples, but is not the baseline
+    assert down["training_majority"] == {
+        "class": "up", "predicts": "up", **binary_metrics(1 - truth, [1, 1, 1, 1]),
+    }  # fmt: skip
+    assert baselines([1, 0])["majority"]["predicts"] == "up"  # a tie: the answer with an F1
+    assert baselines([])["always_up"]["n"] == 0
 
 
 @pytest.mark.parametrize(
     ("pred", "expected"),
-    [([1, 1, 1], "up"), ([0, 0], "not up"), ([True], "up"), ([1, 0, 1], None), ([0, 1], None)],
+    [
+        ([1, 1, 1], "up"),
+        ([0, 0], "not up"),
+        ([True], "up"),
+        ([1, 0, 1], None),
+        ([0, 1], None),
+        ([0] * 99 + [1], "not up"),  # 99 % of the samples one class: constant
+        ([1] * 99 + [0], "up"),
+        ([0] * 98 + [1] * 2, None),
+    ],
 )
 def test_constant_prediction(pred, expected):
     assert constant_prediction(pred) == expected

@@ -8,7 +8,7 @@ import torch
 
 import seqpgm.market.scoring as scoring
 from seqpgm.errors import ConfigError, DataError, InputError
-from seqpgm.market._cli import run_market_demo
+from seqpgm.market._cli import demo_verdict, run_market_demo
 from seqpgm.market.synthetic import write_synthetic
 from seqpgm.market.training import TrainConfig, evaluate, load_run, train
 from tests.market import QUIET
@@ -218,16 +218,42 @@ def test_demo_runs(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "test: accuracy" in printed and table in printed
     rows = [
-        [cell.strip() for cell in line.strip("|").split("|")[:2]] for line in table.splitlines()[2:]
+        [cell.strip() for cell in line.strip("|").split("|")[:2]]
+        for line in table.splitlines()[2:]
+        if line.startswith("|")
     ]
-    assert rows == [
-        ["Market", "majority class"],
-        ["Market", "DARNN+MRFs: network alone"],
-        ["Market", "DARNN+MRFs: two stages, no end-to-end"],
-        ["Market", "DARNN+MRFs"],
+    assert [row[1] for row in rows[1:4]] == [
+        "DARNN+MRFs: network alone",
+        "DARNN+MRFs: two stages, no end-to-end",
+        "DARNN+MRFs",
     ]
+    assert rows[0][1].startswith("majority class (")
+    metrics = json.loads((tmp_path / "darnn-mrf" / "metrics.json").read_text())
+    assert demo_verdict(metrics, quick=True) in printed.splitlines()
     assert (tmp_path / "darnn-mrf" / "metrics.json").is_file()
     assert (tmp_path / "consistency.png").is_file()
+
+
+def _demo_metrics(accuracy, alone, predicted_up, majority=0.5621):
+    return {
+        "accuracy": accuracy,
+        "predicted_up_rate": predicted_up,
+        "constant_prediction": "not up" if predicted_up < 0.01 else None,
+        "mrf_gain": {"accuracy": accuracy - alone},
+        "baselines": {"majority": {"predicts": "not up", "accuracy": majority}},
+    }
+
+
+def test_the_demo_says_plainly_when_the_mrf_shows_no_real_gain():
+    """`demo --quick` printed "the MRF's gain: accuracy +12.42 points" for a constant answer."""
+    constant = demo_verdict(_demo_metrics(0.5621, 0.4379, 0.0), quick=True)
+    assert constant.startswith("the MRF: no real gain on this little market")
+    assert "answers 'not up'" in constant and "+12.42 points are that constant's" in constant
+    assert "without --quick" in constant
+    below = demo_verdict(_demo_metrics(0.55, 0.53, 0.4), quick=False)  # gains, under majority
+    assert below.startswith("the MRF: no real gain on this market (+2.00 points")
+    real = demo_verdict(_demo_metrics(0.6071, 0.5799, 0.45), quick=False)
+    assert real.startswith("the MRF's gain on this market: +2.72 points of accuracy")
 
 
 def test_checkpoint_of_another_model_or_fewer_epochs(market, tmp_path):
@@ -270,14 +296,17 @@ def test_metrics_give_the_baselines_beside_the_model(one_epoch):
         set(counts) == {"not up", "up"}
         and sum(counts.values()) == saved["data"]["samples"]["train"]
     )
-    majority = "up" if counts["up"] > counts["not up"] else "not up"
     baselines = metrics["baselines"]
-    assert baselines["majority"]["class"] == baselines["majority"]["predicts"] == majority
-    expected = up.mean() if majority == "up" else 1 - up.mean()
-    assert baselines["majority"]["accuracy"] == pytest.approx(expected)
+    # the majority baseline is the test samples' own majority: no constant can beat it
+    majority = "up" if up.mean() >= 0.5 else "not up"
+    assert baselines["majority"]["predicts"] == majority
+    assert baselines["majority"]["accuracy"] == pytest.approx(max(up.mean(), 1 - up.mean()))
+    trained = "up" if counts["up"] > counts["not up"] else "not up"
+    assert baselines["training_majority"]["class"] == trained
     assert baselines["always_up"]["accuracy"] == pytest.approx(up.mean())
     assert baselines["always_up"]["recall"] == 1.0
-    assert metrics["constant_prediction"] is None or metrics["predicted_up_rate"] in (0.0, 1.0)
+    rate = metrics["predicted_up_rate"]
+    assert (metrics["constant_prediction"] is None) == (0.01 < rate < 0.99)
 
 
 def test_a_model_that_predicts_one_class_is_flagged(own_copy, monkeypatch):
@@ -290,11 +319,13 @@ def test_a_model_that_predicts_one_class_is_flagged(own_copy, monkeypatch):
     assert metrics["constant_prediction"] == "not up" and metrics["predicted_up_rate"] == 0.0
     flagged = [line for line in lines if line.startswith("warning: the model predicts")]
     assert flagged == [
-        f"warning: the model predicts {metrics['constant_prediction']!r} for every one of the "
-        f"{metrics['n']:,} test samples: it has learned no more than a constant (see "
-        "docs/deviations.md on DARNN and daily prices)"
+        f"warning: the model predicts 'not up' for at least 99% of the {metrics['n']:,} test "
+        "samples: it has learned no more than a constant (see docs/deviations.md on DARNN and "
+        "daily prices)"
     ]
-    assert json.loads((own_copy / "metrics.json").read_text())["constant_prediction"] == ("not up")
+    assert "(constant 'not up': 100.0% of the samples)" in lines[0]
+    written = json.loads((own_copy / "metrics.json").read_text())
+    assert written["constant_prediction"] == "not up"
 
 
 def test_a_rare_class_is_warned_about(tmp_path):
@@ -353,7 +384,7 @@ def test_evaluate_prints_baselines_and_the_table_per_symbol(own_copy):
     lines = []
     metrics = evaluate(own_copy, echo=lines.append)
     text = "\n".join(lines)
-    assert "baselines: the training samples' majority class" in text
+    assert "baselines: the best constant answer on these test samples, their majority" in text
     table = next(line for line in lines if line.startswith("symbol ")).splitlines()
     assert table[0].split() == [
         "symbol",

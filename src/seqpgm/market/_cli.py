@@ -3,6 +3,7 @@ sweep."""
 
 from __future__ import annotations
 
+import json
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
@@ -483,6 +484,42 @@ DEMO_MODELS = ("darnn-mrf",)
 the two stages before the end-to-end one (``market table --stages``)."""
 
 
+def demo_verdict(metrics: dict, quick: bool) -> str:
+    """The demo's plain word on the MRF: a real gain, or none on this data, and why.
+
+    A gain counts only when the model with the MRF is no constant answer, beats its own
+    network and beats the best constant answer on the test samples; otherwise the line says
+    so, and (``quick``) that the little market is the reason.
+    """
+    majority = metrics["baselines"]["majority"]
+    gain = 100 * metrics["mrf_gain"]["accuracy"]
+    where = (
+        "on this little market (--quick: 3 stocks, 3 days, nothing to learn)"
+        if quick
+        else "on this market"
+    )
+    constant = metrics.get("constant_prediction")
+    if constant:
+        return (
+            f"the MRF: no real gain {where}. DARNN+MRFs answers {constant!r} for (nearly) every "
+            f"test sample, the constant answer; its accuracy {metrics['accuracy']:.2%} and its "
+            f"'gain' of {gain:+.2f} points are that constant's. "
+            + ("`seqpgm demo` without --quick shows a real one." if quick else "")
+        ).strip()
+    if gain <= 0 or metrics["accuracy"] <= majority["accuracy"]:
+        return (
+            f"the MRF: no real gain {where} ({gain:+.2f} points over DARNN alone; "
+            f"{metrics['accuracy']:.2%} against {majority['accuracy']:.2%} for always "
+            f"{majority['predicts']!r})."
+            + (" `seqpgm demo` without --quick shows a real one." if quick else "")
+        )
+    return (
+        f"the MRF's gain {where}: {gain:+.2f} points of accuracy over DARNN alone, "
+        f"{metrics['accuracy']:.2%} against {majority['accuracy']:.2%} for always "
+        f"{majority['predicts']!r}."
+    )
+
+
 def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     """Table 5.2's chain on the default synthetic lead-lag market, printed as the table.
 
@@ -495,7 +532,8 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     market, so fewer epochs show an MRF on logits without signal; with 3 epochs the demo
     printed DARNN 57.99 % → DARNN+MRFs 60.71 % in 4 min 26 s on one idle core. ``quick``
     trains on a market of 3 days of 3 stocks in one sector instead (for tests: seconds,
-    nothing learned).
+    nothing learned); the last line (:func:`demo_verdict`) says whether the MRF shows a real
+    gain, and says plainly when it does not.
 
     Parameters
     ----------
@@ -559,6 +597,8 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     names = " ".join(map(str, runs))
     typer.echo(f"-- table 5.2's layout (seqpgm market table --stages {names}) --")
     typer.echo(table)
+    metrics = json.loads((out / "darnn-mrf" / "metrics.json").read_text(encoding="utf-8"))
+    typer.echo(demo_verdict(metrics, quick))
     typer.echo("-- fig. 5.3 for sector S0 (seqpgm market consistency) --")
     typer.echo(consistency_figure(out / "darnn-mrf", "S0", out / "consistency.png"))
     return table

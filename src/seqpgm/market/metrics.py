@@ -15,8 +15,11 @@ from numpy.typing import ArrayLike, NDArray
 from seqpgm.errors import InputError
 
 __all__ = [
+    "CONSTANT_SHARE",
     "baselines",
+    "best_constant",
     "binary_metrics",
+    "constant_class",
     "constant_prediction",
     "format_table",
     "grouped_metrics",
@@ -111,42 +114,83 @@ def grouped_metrics(
     return out
 
 
-def baselines(label_up: ArrayLike, majority_up: bool) -> dict[str, dict[str, float | int | str]]:
+CONSTANT_SHARE = 0.99
+"""A model that gives one class for at least this share of the samples is marked constant."""
+
+
+def best_constant(up_rate: float) -> str:
+    """The constant answer most accurate on samples of which ``up_rate`` are up.
+
+    'up' from an up share of one half on: at exactly one half both answers are equally
+    accurate, and 'up' is the one with a non-zero precision, recall and F1.
+    """
+    return "up" if up_rate >= 0.5 else "not up"
+
+
+def baselines(
+    label_up: ArrayLike, training_majority: str | None = None
+) -> dict[str, dict[str, float | int | str]]:
     """Metrics of the two constant predictors a model has to beat.
 
     Parameters
     ----------
     label_up : array_like of bool or {0, 1}, shape (N,)
-    majority_up : bool
-        Whether the majority class of the *training* samples is 'up' (the majority-class
-        predictor says that class for every sample; it never sees the labels it is scored on).
+        The labels of the samples scored (the test split, usually).
+    training_majority : str, optional
+        The majority class of the training samples (``'down'``, ``'flat'``, ``'up'`` or
+        ``'not up'``), recorded beside the baseline for reference.
 
     Returns
     -------
     dict
-        ``majority`` (with ``predicts``: ``'up'`` or ``'not up'``) and ``always_up``, each the
-        :func:`binary_metrics` of predicting that constant.
+        ``majority``: the best constant answer *on these samples* (their majority class, see
+        :func:`best_constant`; ``predicts`` says which), so that no constant predictor can
+        beat it; ``always_up``; each the :func:`binary_metrics` of predicting that constant.
+        With ``training_majority``, also ``training_majority`` (``class``, ``predicts``, and
+        its metrics here): a constant chosen on the training days, which a model's constant
+        answer may beat on the test days without having learned anything.
     """
-    shape = np.shape(label_up)
-    return {
+    truth = np.asarray(label_up).astype(bool)
+    up_rate = float(truth.mean()) if truth.size else 0.0
+    predicts = best_constant(up_rate)
+    out: dict[str, dict[str, float | int | str]] = {
         "majority": {
-            "predicts": "up" if majority_up else "not up",
-            **binary_metrics(label_up, np.full(shape, bool(majority_up))),
+            "predicts": predicts,
+            "chosen_on": "the samples scored",
+            **binary_metrics(truth, np.full(truth.shape, predicts == "up")),
         },
-        "always_up": binary_metrics(label_up, np.full(shape, True)),
+        "always_up": binary_metrics(truth, np.full(truth.shape, True)),
     }
+    if training_majority is not None:
+        train_up = training_majority == "up"
+        out["training_majority"] = {
+            "class": training_majority,
+            "predicts": "up" if train_up else "not up",
+            **binary_metrics(truth, np.full(truth.shape, train_up)),
+        }
+    return out
 
 
-def constant_prediction(pred_up: ArrayLike) -> str | None:
-    """``'up'`` or ``'not up'`` when every prediction is that one class, else None.
+def constant_prediction(pred_up: ArrayLike, share: float = CONSTANT_SHARE) -> str | None:
+    """``'up'`` or ``'not up'`` when at least ``share`` of the predictions are that class.
 
-    A model that answers one class for every sample has learned nothing about the samples,
-    whatever its accuracy; training and evaluation flag it.
+    A model that answers one class for (nearly) every sample has learned nothing about the
+    samples, whatever its accuracy: training, evaluation and the tables mark it, and never
+    show it as the best model. None for no predictions.
     """
-    pred = np.asarray(pred_up)
-    if pred.size == 0 or (pred.any() and not pred.all()):
+    pred = np.asarray(pred_up).astype(bool)
+    if pred.size == 0:
         return None
-    return "up" if pred[0] else "not up"
+    return constant_class(float(pred.mean()), share)
+
+
+def constant_class(predicted_up_rate: float, share: float = CONSTANT_SHARE) -> str | None:
+    """:func:`constant_prediction` from the share of samples predicted up."""
+    if predicted_up_rate >= share:
+        return "up"
+    if 1.0 - predicted_up_rate >= share:
+        return "not up"
+    return None
 
 
 def format_table(groups: dict[str, dict[str, float | int]], name: str = "symbol") -> str:

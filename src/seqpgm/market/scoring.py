@@ -17,7 +17,13 @@ from torch import nn
 from seqpgm._util.io import atomic_write
 from seqpgm.errors import DataError
 from seqpgm.market.data import LABELS, SPLITS, MarketDataset, Sectors
-from seqpgm.market.metrics import baselines, binary_metrics, constant_prediction, grouped_metrics
+from seqpgm.market.metrics import (
+    CONSTANT_SHARE,
+    baselines,
+    binary_metrics,
+    constant_class,
+    grouped_metrics,
+)
 from seqpgm.market.windows import _softmax, predict_logits
 
 if TYPE_CHECKING:
@@ -100,10 +106,13 @@ def _score(
         metrics["e2e_gain"] = {k: metrics[k] - before[k] for k in _TABLE_METRICS}
     metrics["model"] = config.model
     metrics["features"] = config.features
-    majority = max(train_labels, key=train_labels.get) if train_labels else "not up"
-    metrics["baselines"] = baselines(label_up, majority == "up")
-    metrics["baselines"]["majority"]["class"] = majority
-    metrics["constant_prediction"] = constant_prediction(pred_up)
+    training_majority = max(train_labels, key=train_labels.get) if train_labels else None
+    metrics["baselines"] = baselines(label_up, training_majority)
+    # Every level of an MRF model is marked on its own: its network alone may answer one
+    # class while the MRF does not, or the other way round.
+    for level in (metrics, metrics.get("without_mrf"), metrics.get("without_e2e")):
+        if level is not None:
+            level["constant_prediction"] = constant_class(level["predicted_up_rate"])
     metrics["per_symbol"] = grouped_metrics(label_up, pred_up, codes, dataset.symbols)
     if sectors is not None:
         metrics["per_sector"] = _sector_metrics(label_up, pred_up, codes, dataset, sectors)
@@ -126,44 +135,75 @@ def _sector_metrics(
     return out
 
 
+def _constant_note(level: dict[str, Any]) -> str:
+    """`` (constant 'not up': 100.0% of the samples)`` for a constant level, else ``''``."""
+    constant = level.get("constant_prediction")
+    if not constant:
+        return ""
+    share = level["predicted_up_rate"] if constant == "up" else 1 - level["predicted_up_rate"]
+    return f" (constant {constant!r}: {share:.1%} of the samples)"
+
+
+def _gain_line(
+    split: str, before: dict[str, Any], after: dict[str, Any], gain: dict[str, float], what: str
+) -> str:
+    """The gain of ``after`` over ``before``, said plainly when ``after`` is a constant."""
+    points = ", ".join(f"{k} {100 * gain[k]:+.2f} points" for k in _TABLE_METRICS)
+    constant = after.get("constant_prediction")
+    if constant:
+        return (
+            f"{what}: {points}; but with it the model answers {constant!r} for "
+            f"{'all' if after['predicted_up_rate'] in (0.0, 1.0) else 'nearly all'} {split} "
+            f"samples: that is the constant answer's score against the network's, not a gain "
+            "of the MRF"
+        )
+    return f"{what}: {points}"
+
+
 def _summary(metrics: dict[str, Any]) -> list[str]:
-    """The lines printed after training and evaluation: the model, its baselines, a warning."""
+    """The lines printed after training and evaluation: the model, its baselines, warnings."""
+    split = metrics["split"]
     lines = [
-        f"{metrics['split']}: accuracy {metrics['accuracy']:.2%}, precision "
+        f"{split}: accuracy {metrics['accuracy']:.2%}, precision "
         f"{metrics['precision']:.2%}, recall {metrics['recall']:.2%}, F1 {metrics['f1']:.2%} "
         f"over {metrics['n']:,} samples (up {metrics['up_rate']:.1%}, predicted up "
-        f"{metrics['predicted_up_rate']:.1%})"
+        f"{metrics['predicted_up_rate']:.1%}){_constant_note(metrics)}"
     ]
     if "without_mrf" in metrics:
-        alone, gain = metrics["without_mrf"], metrics["mrf_gain"]
+        alone = metrics["without_mrf"]
         lines[0] += " with the MRF"
         lines.append(
-            f"{metrics['split']}: accuracy {alone['accuracy']:.2%}, precision "
+            f"{split}: accuracy {alone['accuracy']:.2%}, precision "
             f"{alone['precision']:.2%}, recall {alone['recall']:.2%}, F1 {alone['f1']:.2%} "
-            f"without it (stage 1 alone); the MRF's gain: "
-            + ", ".join(f"{k} {100 * gain[k]:+.2f} points" for k in _TABLE_METRICS)
+            f"without it (stage 1 alone){_constant_note(alone)}; "
+            + _gain_line(split, alone, metrics, metrics["mrf_gain"], "the MRF's gain")
         )
     if "without_e2e" in metrics:
-        before, gain = metrics["without_e2e"], metrics["e2e_gain"]
+        before = metrics["without_e2e"]
         lines.append(
-            f"{metrics['split']}: accuracy {before['accuracy']:.2%}, F1 {before['f1']:.2%} "
-            "before the end-to-end stage (two-stage); its gain: "
-            + ", ".join(f"{k} {100 * gain[k]:+.2f} points" for k in _TABLE_METRICS)
+            f"{split}: accuracy {before['accuracy']:.2%}, F1 {before['f1']:.2%} "
+            f"before the end-to-end stage (two-stage){_constant_note(before)}; "
+            + _gain_line(split, before, metrics, metrics["e2e_gain"], "its gain")
         )
     if "baselines" in metrics:
         majority, up = metrics["baselines"]["majority"], metrics["baselines"]["always_up"]
-        named = repr(majority["class"])
-        if majority["class"] != majority["predicts"]:
-            named += f", so {majority['predicts']!r}"
-        lines.append(
-            f"baselines: the training samples' majority class ({named}) accuracy "
-            f"{majority['accuracy']:.2%}; always 'up' accuracy {up['accuracy']:.2%}, "
-            f"F1 {up['f1']:.2%}"
+        line = (
+            f"baselines: the best constant answer on these {split} samples, their majority "
+            f"{majority['predicts']!r}, accuracy {majority['accuracy']:.2%}; always 'up' "
+            f"accuracy {up['accuracy']:.2%}, F1 {up['f1']:.2%}"
         )
-    if metrics.get("constant_prediction"):
+        trained = metrics["baselines"].get("training_majority")
+        if trained is not None and trained["predicts"] != majority["predicts"]:
+            line += (
+                f"; the training samples' majority ({trained['class']!r}) is the other "
+                f"answer here, accuracy {trained['accuracy']:.2%}"
+            )
+        lines.append(line)
+    constant = metrics.get("constant_prediction")
+    if constant:
         lines.append(
-            f"warning: the model predicts {metrics['constant_prediction']!r} for every one of "
-            f"the {metrics['n']:,} {metrics['split']} samples: it has learned no more than a "
-            "constant (see docs/deviations.md on DARNN and daily prices)"
+            f"warning: the model predicts {constant!r} for at least {CONSTANT_SHARE:.0%} of "
+            f"the {metrics['n']:,} {split} samples: it has learned no more than a constant "
+            "(see docs/deviations.md on DARNN and daily prices)"
         )
     return lines
