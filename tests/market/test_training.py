@@ -324,7 +324,7 @@ def test_a_model_that_predicts_one_class_is_flagged(own_copy, monkeypatch):
         "daily prices)"
     ]
     assert "(constant 'not up': 100.0% of the samples)" in lines[0]
-    written = json.loads((own_copy / "metrics.json").read_text())
+    written = json.loads((own_copy / "eval-bars-test" / "metrics.json").read_text())
     assert written["constant_prediction"] == "not up"
 
 

@@ -916,7 +916,9 @@ class Run:
 
     ``partial`` is set when training was stopped inside an epoch (the weights are those of
     that moment; ``train(..., resume=True)`` finishes the run). ``end_to_end`` is True for an
-    MRF model whose end-to-end stage ran: ``model`` then holds the weights after it.
+    MRF model whose end-to-end stage ran: ``model`` then holds the weights after it, and
+    ``stage1`` the network as stage 1 left it (what the two-stage model and "stage 1 alone"
+    are scored with); for every other run ``stage1`` is ``model``.
     """
 
     path: Path
@@ -928,6 +930,7 @@ class Run:
     saved: dict[str, Any]
     partial: dict[str, Any] | None = None
     end_to_end: bool = False
+    stage1: nn.Module | None = None
 
 
 def load_run(run: str | os.PathLike[str]) -> Run:
@@ -948,27 +951,30 @@ def load_run(run: str | os.PathLike[str]) -> Run:
         n_features, target = len(saved["data"]["feature_names"]), int(saved["data"]["target_index"])
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{path}: config.json or checkpoint.pt is incomplete ({exc!r})") from None
-    with torch.random.fork_rng(devices=[]):
-        model = build_model(
-            config.network,
-            n_features,
-            target,
-            config.lag,
-            config.n_classes,
-            config.hidden,
-            config.dropout,
-            config.hidden_low,
-        )
+
+    def network(weights: Any, where: Path) -> nn.Module:
+        with torch.random.fork_rng(devices=[]):
+            model = build_model(
+                config.network,
+                n_features,
+                target,
+                config.lag,
+                config.n_classes,
+                config.hidden,
+                config.dropout,
+                config.hidden_low,
+            )
+        _restore(model, weights, where, "model")
+        return model.eval()
+
     weights = checkpoint["best"] if checkpoint["best"] is not None else checkpoint["model"]
-    _restore(model, weights, path / "checkpoint.pt", "model")
+    stage1 = network(weights, path / "checkpoint.pt")
     end_to_end = bool(config.has_mrf and config.e2e_epochs)
-    if end_to_end:
-        _restore(model, _end_to_end_weights(path), path / E2E_FILE, "model")
-    model.eval()
+    model = network(_end_to_end_weights(path), path / E2E_FILE) if end_to_end else stage1
     epoch = int(checkpoint["epoch"])
     evaluated = checkpoint["best_epoch"] or epoch
     partial = checkpoint.get("partial")
-    return Run(path, config, model, scaler, epoch, evaluated, saved, partial, end_to_end)
+    return Run(path, config, model, scaler, epoch, evaluated, saved, partial, end_to_end, stage1)
 
 
 def _end_to_end_weights(run: Path) -> Any:
@@ -984,6 +990,25 @@ def _end_to_end_weights(run: Path) -> Any:
         return state["model"]
     except Exception as exc:
         raise DataError(f"{path} cannot be read as end-to-end weights ({exc!r})") from None
+
+
+def _saved_stages(loaded: Run, dataset: MarketDataset, split: str) -> tuple[nn.Module, Any, Any]:
+    """The network scored alone, and the MRF stages, of a loaded run, as training scored them.
+
+    Training scores "stage 1 alone" with the network stage 1 left, the two-stage model with
+    that network and stage 2's map, and the final model with the end-to-end stage's network
+    and map; so does this (``None`` for the stages a run lacks).
+    """
+    if not loaded.config.has_mrf:
+        return loaded.model, None, None
+    from seqpgm.market.stage2 import saved_stage
+
+    stage1 = loaded.stage1 if loaded.stage1 is not None else loaded.model
+    if not loaded.end_to_end:
+        return stage1, saved_stage(loaded.path, stage1, dataset, split), None
+    two_stage = saved_stage(loaded.path, stage1, dataset, split)
+    final = saved_stage(loaded.path, loaded.model, dataset, split, end_to_end=True)
+    return stage1, final, two_stage
 
 
 def evaluate(
@@ -1009,8 +1034,10 @@ def evaluate(
     split : {'test', 'val', 'train', 'all'}
         The days to evaluate, split as in training.
     out : path-like, optional
-        Where to write; default the run directory for its own data and test split (the
-        numbers training wrote), otherwise ``RUN/eval-<data name>-<split>``.
+        Where to write; default ``RUN/eval-<data name>-<split>``. Never the run directory
+        itself: evaluation leaves what training wrote as it is (on the run's own data and
+        test split it reproduces those numbers exactly, every stage of an MRF model
+        included).
     echo : callable
         Where the lines go.
     tz : str, optional
@@ -1036,16 +1063,16 @@ def evaluate(
         )
     sectors = _run_sectors(config, loaded.path, dataset.symbols)
     if out is None:
-        own = data is None and split == "test"
-        out = loaded.path if own else loaded.path / f"eval-{Path(source).stem}-{split}"
+        out = loaded.path / f"eval-{Path(source).stem}-{split}"
+    if Path(out).resolve() == loaded.path.resolve():
+        raise InputError(
+            f"--out {out} is the run directory: evaluation never replaces what training wrote "
+            "there; choose another directory (default RUN/eval-<data>-<split>)"
+        )
     target = output_dir(out)
     train_labels = loaded.saved["data"].get("train_labels") or _train_labels(dataset, config.labels)
-    mrf = None
-    if config.has_mrf:
-        from seqpgm.market.stage2 import saved_stage
-
-        mrf = saved_stage(loaded.path, loaded.model, dataset, split, loaded.end_to_end)
-    metrics = _score(loaded.model, dataset, config, split, target, sectors, train_labels, mrf)
+    network, mrf, two_stage = _saved_stages(loaded, dataset, split)
+    metrics = _score(network, dataset, config, split, target, sectors, train_labels, mrf, two_stage)
     metrics["epoch_evaluated"] = loaded.epoch_evaluated
     metrics["data"] = source
     write_json(target / "metrics.json", metrics)
