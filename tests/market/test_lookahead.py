@@ -6,10 +6,41 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from torch import nn
 
-from seqpgm.market.data import Bars, load_bars, make_dataset, regression_targets
+from seqpgm.market import FEATURE_SETS
+from seqpgm.market.data import Bars, MarketDataset, load_bars, make_dataset, regression_targets
 from seqpgm.market.training import TrainConfig, train
+from seqpgm.market.windows import _Windows, predict_logits
 from tests.market import tiny_bars, write_bars
+
+
+class _Recorder(nn.Module):
+    """A network that keeps every batch it is given and answers zeros."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[torch.Tensor] = []
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        self.seen.append(x.detach().clone())
+        return torch.zeros(x.shape[0], 3)
+
+
+def _fed(dataset: MarketDataset, samples: np.ndarray) -> np.ndarray:
+    """What the networks are fed of ``samples``, through the code that feeds them.
+
+    Training (every model, MMPL's task steps included) takes its batches from
+    :meth:`_Windows.batch`; evaluation, stage 2 and the end-to-end stage from
+    :func:`predict_logits`. Both are asked, in batches of an odd size, and must agree.
+    """
+    order = torch.from_numpy(np.asarray(samples, dtype=np.int64))
+    trained, _ = _Windows(dataset, dataset.label3).batch(order)
+    recorder = _Recorder()
+    predict_logits(recorder, dataset, samples, batch_size=97)
+    predicted = torch.cat(recorder.seen) if recorder.seen else trained[:0]
+    np.testing.assert_array_equal(predicted.numpy(), trained.numpy())
+    return trained.numpy()
 
 
 @pytest.fixture(scope="module")
@@ -42,14 +73,16 @@ def _cuts(bars: Bars) -> list[pd.Timestamp]:
     return [pd.Timestamp(stamps[int(q * (stamps.size - 1))]) for q in (0.1, 0.45, 0.5, 0.77, 0.9)]
 
 
-@pytest.mark.parametrize("features", ["market", "indicator"])
+@pytest.mark.parametrize("features", FEATURE_SETS)
 @pytest.mark.parametrize("which", ["intraday", "daily"])
 def test_later_data_change_neither_features_nor_labels(request, which, features):
     """Changing every bar after a cut leaves the windows that end by the cut as they were.
 
     Windows are compared by the time of their *last* bar, not of the bar they predict: a
     feature that read one bar ahead would see, from the last window end before the cut, a
-    changed bar, and fail here. Labels are compared by the bar they predict.
+    changed bar, and fail here. They are compared as the networks get them, through the
+    gather of the training batches and of prediction (:func:`_fed`): a gather one bar ahead
+    fails here too. Labels are compared by the bar they predict.
     """
     bars = request.getfixturevalue(which)
     lag = 20 if which == "intraday" else 5
@@ -69,7 +102,7 @@ def test_later_data_change_neither_features_nor_labels(request, which, features)
         checked += 1
         # The window that ends at the cut itself is among them (its next bar did change).
         assert window_end[seen].max() == at
-        np.testing.assert_array_equal(other.windows(seen), base.windows(seen))
+        np.testing.assert_array_equal(_fed(other, seen), _fed(base, seen))
         known = np.flatnonzero(base.target_times() <= at)
         np.testing.assert_array_equal(other.label3[known], base.label3[known])
         # MMPL's regression targets read no later bar than the label does: the sample that
@@ -79,7 +112,7 @@ def test_later_data_change_neither_features_nor_labels(request, which, features)
         np.testing.assert_array_equal(other_targets.values[known], base_targets.values[known])
         # ... while the data after the cut did change what later samples see
         unseen = np.flatnonzero(window_end > at)
-        assert not np.array_equal(other.windows(unseen), base.windows(unseen))
+        assert not np.array_equal(_fed(other, unseen), _fed(base, unseen))
         assert not np.array_equal(other.label3[unseen], base.label3[unseen])
         later = np.flatnonzero(base.target_times() > at)
         for k in range(2):
@@ -87,7 +120,7 @@ def test_later_data_change_neither_features_nor_labels(request, which, features)
     assert checked >= 3
 
 
-@pytest.mark.parametrize("features", ["market", "indicator"])
+@pytest.mark.parametrize("features", FEATURE_SETS)
 def test_test_period_data_change_nothing_learned(intraday, tmp_path, features):
     base = make_dataset(intraday, features, lag=20)
     test_days = base.days[base.day_split == 2].astype("datetime64[D]")
@@ -98,11 +131,9 @@ def test_test_period_data_change_nothing_learned(intraday, tmp_path, features):
     np.testing.assert_array_equal(other.scaler.std, base.scaler.std)
     train_idx = base.indices("train")
     np.testing.assert_array_equal(other.indices("train"), train_idx)
-    np.testing.assert_array_equal(other.windows(train_idx), base.windows(train_idx))
+    np.testing.assert_array_equal(_fed(other, train_idx), _fed(base, train_idx))
     np.testing.assert_array_equal(other.label3[train_idx], base.label3[train_idx])
-    assert not np.array_equal(
-        other.windows(base.indices("test")), base.windows(base.indices("test"))
-    )
+    assert not np.array_equal(_fed(other, base.indices("test")), _fed(base, base.indices("test")))
     # MMPL's targets: their z-scores come from the training samples only
     base_targets, other_targets = regression_targets(base), regression_targets(other)
     np.testing.assert_array_equal(other_targets.scaler.mean, base_targets.scaler.mean)
