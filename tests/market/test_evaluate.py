@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 import seqpgm.market.end_to_end as end_to_end_module
-from seqpgm.errors import InputError
+from seqpgm.errors import DataError, InputError
 from seqpgm.market.training import TrainConfig, evaluate, train
 from tests.market import QUIET
 
@@ -79,3 +79,33 @@ def test_evaluate_reproduces_every_number_training_wrote(market, tmp_path, monke
         assert any(f"accuracy {alone}" in line and "(stage 1 alone)" in line for line in lines)
     with pytest.raises(InputError, match="never replaces what training wrote"):
         evaluate(run, out=run / ".", echo=QUIET["echo"])
+
+
+def test_other_data_is_scored_only_outside_the_runs_training_and_validation_days(market, tmp_path):
+    """`evaluate --data OTHER` re-splits OTHER: its 'test' may hold the run's training days."""
+    config = TrainConfig(data=str(market / "bars.parquet"), **TINY, val_fraction=0.2)
+    run = tmp_path / "run"
+    trained = train(config, run, **QUIET)
+    days = json.loads((run / "config.json").read_text())["data"]["days"]
+    frame = pd.read_parquet(market / "bars.parquet")
+    copy = tmp_path / "copy.parquet"
+    frame.to_parquet(copy, index=False)
+    lines = []
+    # Every day of the same bars: only the run's own test day is left to score.
+    metrics = evaluate(run, data=copy, split="all", echo=lines.append)
+    assert metrics["n"] == trained["n"] and metrics["accuracy"] == trained["accuracy"]
+    assert metrics["per_symbol"] == trained["per_symbol"]
+    warning = next(line for line in lines if line.startswith("WARNING"))
+    first, last = days["train"][0], days["val"][1]
+    assert f"predict days the run trained or validated on ({first} … {last}, 4 day(s)" in warning
+    # Bars of the fitted days only: nothing to score, and the error says why.
+    fitted = frame[frame["timestamp"].dt.normalize() <= pd.Timestamp(last)]
+    early = tmp_path / "early.parquet"
+    fitted.to_parquet(early, index=False)
+    with pytest.raises(DataError, match=f"trained or validated on \\({first} … {last}"):
+        evaluate(run, data=early, echo=QUIET["echo"])
+    # The same days' test split: the run's own test day, nothing left out, nothing said.
+    lines.clear()
+    again = evaluate(run, data=copy, split="test", echo=lines.append)
+    assert not any(line.startswith("WARNING") for line in lines)
+    assert again["n"] == trained["n"] and again["accuracy"] == trained["accuracy"]

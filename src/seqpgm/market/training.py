@@ -48,7 +48,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -992,6 +992,65 @@ def _end_to_end_weights(run: Path) -> Any:
         raise DataError(f"{path} cannot be read as end-to-end weights ({exc!r})") from None
 
 
+def _fitted_days(days: dict[str, Any]) -> tuple[np.datetime64, np.datetime64] | None:
+    """First and last day the run fitted anything on: its training and validation days.
+
+    The splits are consecutive runs of days (train, then val, then test), so the two ends
+    recorded in config.json bound them.
+    """
+    fitted = [days[name] for name in ("train", "val") if days.get(name)]
+    if not fitted:
+        return None
+    return np.datetime64(fitted[0][0], "D"), np.datetime64(fitted[-1][1], "D")
+
+
+def _outside_fitted_days(
+    dataset: MarketDataset, days: dict[str, Any], split: str, echo: Echo
+) -> MarketDataset:
+    """``dataset`` without the samples that predict a day the run trained or validated on.
+
+    Other data is split anew by its own days; the run's training and validation days can
+    fall into any of its splits. Scoring their samples would score the model on labels it
+    was fitted on (and an MRF model's map on the days stage 2 was fitted on), so they are
+    left out, loudly.
+
+    Raises
+    ------
+    DataError
+        When every sample of ``split`` predicts such a day.
+    """
+    bounds = _fitted_days(days)
+    if bounds is None:
+        return dataset
+    first, last = bounds
+    predicted = dataset.target_times().astype("datetime64[D]")
+    inside = (predicted >= first) & (predicted <= last)
+    chosen = np.zeros(len(dataset), dtype=bool)
+    chosen[dataset.indices(split)] = True
+    overlap = inside & chosen
+    if not overlap.any():
+        return dataset
+    hit = np.unique(predicted[overlap])
+    span = f"{hit[0]!s} … {hit[-1]!s}, {hit.size} day(s)"
+    kept = int((chosen & ~inside).sum())
+    if kept == 0:
+        raise DataError(
+            f"every {split} sample of the data predicts a day the run trained or validated on "
+            f"({first!s} … {last!s}; the data's: {span}): scoring them would score the "
+            "model on what it was fitted on; evaluate on days after "
+            f"{last!s}, or on the run's own data"
+        )
+    echo(
+        f"WARNING: {int(overlap.sum()):,} of the {int(chosen.sum()):,} {split} samples of the "
+        f"data predict days the run trained or validated on ({span}; the run fitted on "
+        f"{first!s} … {last!s}): left out; scoring the other {kept:,}"
+    )
+    keep = ~inside
+    return replace(
+        dataset, ends=dataset.ends[keep], label3=dataset.label3[keep], split=dataset.split[keep]
+    )
+
+
 def _saved_stages(loaded: Run, dataset: MarketDataset, split: str) -> tuple[nn.Module, Any, Any]:
     """The network scored alone, and the MRF stages, of a loaded run, as training scored them.
 
@@ -1030,7 +1089,9 @@ def evaluate(
         Run directory written by :func:`train`.
     data : path-like, optional
         Other bar data with the same features and (a subset of the) symbols; the run's own
-        data when omitted. They are scaled with the run's training statistics.
+        data when omitted. They are scaled with the run's training statistics and split by
+        their own days; samples that predict a day of the run's training or validation days
+        (config.json) are left out, with a warning naming those days.
     split : {'test', 'val', 'train', 'all'}
         The days to evaluate, split as in training.
     out : path-like, optional
@@ -1054,6 +1115,8 @@ def evaluate(
     _, dataset = _prepare(config, source, echo, scaler=loaded.scaler, tz=check_zone(tz))
     if data is None and dataset.fingerprint() != loaded.saved["data"]["fingerprint"]:
         echo(f"note: the data at {source} changed since the run was trained")
+    if data is not None:
+        dataset = _outside_fitted_days(dataset, loaded.saved["data"].get("days", {}), split, echo)
     partial = loaded.partial
     if partial is not None:
         echo(
