@@ -250,3 +250,40 @@ def test_overlapping_sectors_are_refused_before_training(market, tmp_path):
     with pytest.raises(DataError, match="several sectors"):
         train(_config(market, sectors=str(tmp_path / "overlap.csv")), tmp_path / "run", **QUIET)
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("model", ["darnn-mrf", "darnn"])
+def test_stage1_never_chooses_its_epoch_by_the_validation_days(
+    market, tmp_path, monkeypatch, model
+):
+    """Stage 2 is fitted on the validation days: stage 1 must not also pick its epoch there.
+
+    The validation accuracy is made best at epoch 1 of 3. DARNN alone keeps epoch 1 (the
+    selection works); DARNN+MRFs keeps the last epoch, and stage 2 gets those weights.
+    """
+    scores = iter([0.9, 0.1, 0.2])
+    monkeypatch.setattr(training, "_evaluate_split", lambda *args: (1.0, next(scores)))
+    given = []
+    original = stage2.run_stage2
+
+    def spy(network, *args, **kwargs):
+        given.append({k: v.clone() for k, v in network.state_dict().items()})
+        return original(network, *args, **kwargs)
+
+    monkeypatch.setattr(stage2, "run_stage2", spy)
+    config = _config(market, epochs=3, val_fraction=0.2)
+    if model == "darnn":  # the same network and epochs, without the MRF's settings
+        config = TrainConfig(
+            data=config.data, model="darnn", epochs=3, val_fraction=0.2, lag=config.lag,
+            hidden=config.hidden, batch_size=config.batch_size,
+        )  # fmt: skip
+    metrics = train(config, tmp_path / "run", **QUIET)
+    checkpoint = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    if model == "darnn":
+        assert checkpoint["best_epoch"] == metrics["epoch_evaluated"] == 1
+        return
+    assert checkpoint["best"] is None and checkpoint["best_epoch"] is None
+    assert metrics["epoch_evaluated"] == 3
+    (weights,) = given
+    for key, value in checkpoint["model"].items():  # the weights after epoch 3
+        assert torch.equal(weights[key], value), key
