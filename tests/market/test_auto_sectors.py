@@ -3,11 +3,17 @@
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from seqpgm.errors import ConfigError
-from seqpgm.market.auto_sectors import auto_sectors, cluster_correlations, sectors_frame
-from seqpgm.market.data import load_bars
+from seqpgm.market.auto_sectors import (
+    auto_sectors,
+    cluster_correlations,
+    pairwise_correlation,
+    sectors_frame,
+)
+from seqpgm.market.data import LoadPolicy, load_bars
 from seqpgm.market.synthetic import synthesize
 from tests.market import write_bars
 
@@ -74,3 +80,36 @@ def test_the_clusters_are_a_sectors_file(planted, tmp_path):
     sectors_frame(found.sectors).to_csv(tmp_path / "s.csv", index=False)
     again = read_sectors(tmp_path / "s.csv", bars.symbols)
     assert again.names == found.sectors.names and again.members == found.sectors.members
+
+
+def test_pairwise_correlation_is_pandas_pairwise_complete():
+    rng = np.random.default_rng(3)
+    table = rng.normal(size=(200, 5))
+    table[:, 1] = table[:, 0] * 2 + rng.normal(scale=0.1, size=200)
+    table[rng.random((200, 5)) < 0.2] = np.nan
+    table[:150, 4] = np.nan  # a late start: 50 rows, fewer common rows with the others
+    corr, short = pairwise_correlation(table, min_overlap=45)
+    reference = pd.DataFrame(table).corr(min_periods=45).to_numpy()
+    off_diagonal = ~np.eye(5, dtype=bool)
+    assert short == int(np.isnan(reference[off_diagonal]).sum()) // 2 == 4  # column 4's pairs
+    expected = np.nan_to_num(reference, nan=0.0)
+    np.fill_diagonal(expected, 1.0)  # a symbol is itself, however few its blocks
+    np.testing.assert_allclose(corr, expected, atol=1e-12)
+
+
+def test_a_late_starting_symbol_is_correlated_over_the_days_it_has(tmp_path):
+    """GOOG and GOOGL (ρ = 1.00 over the days both had) came out at 0.44, in two clusters:
+    the days before GOOGL started counted as zero returns."""
+    market = synthesize(n_sectors=3, stocks_per_sector=4, days=8, seed=2)
+    frame = market.bars
+    twin = frame[frame["symbol"] == "S1_01"].assign(symbol="S1_01B")
+    # the twin starts on the 6th of the 8 days: 2 of its days are training days here
+    days = np.unique(frame["timestamp"].to_numpy().astype("datetime64[D]"))
+    twin = twin[twin["timestamp"].to_numpy().astype("datetime64[D]") >= days[5]]
+    path = write_bars(pd.concat([frame, twin], ignore_index=True), tmp_path / "bars.parquet")
+    bars = load_bars(path, LoadPolicy())  # late starts are kept by default
+    found = auto_sectors(bars, days[:7], n_clusters=3)
+    index = {s: i for i, s in enumerate(bars.symbols)}
+    assert found.correlations[index["S1_01"], index["S1_01B"]] == pytest.approx(1.0)
+    together = [m for m in found.sectors.members if "S1_01" in m]
+    assert "S1_01B" in together[0]

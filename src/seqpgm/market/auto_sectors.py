@@ -9,9 +9,11 @@ test days is read).
 Returns are summed over blocks of ``horizon`` bars of one day before correlating: at the bar
 scale the planted (and real) lead-lag delays and non-synchronous trading hide much of the
 co-movement of a sector (the Epps effect), and a block of 9 minutes spans the ≈ 4-minute
-information diffusion that §5.4.3 cites when it chooses P = 9. A bar missing for a symbol
-counts as no move. Without a requested number of clusters, the dendrogram is cut where its
-merge heights jump most.
+information diffusion that §5.4.3 cites when it chooses P = 9. Each pair of symbols is
+correlated over the blocks both have returns in (pairwise-complete), so a symbol that starts
+late or has holes is compared on the periods it traded, not on zeros; a pair with fewer than
+:data:`MIN_OVERLAP` common blocks counts as uncorrelated (no evidence either way). Without a
+requested number of clusters, the dendrogram is cut where its merge heights jump most.
 """
 
 from __future__ import annotations
@@ -27,14 +29,19 @@ from seqpgm.market.data import Bars, Sectors
 
 __all__ = [
     "DEFAULT_HORIZON",
+    "MIN_OVERLAP",
     "AutoSectors",
     "auto_sectors",
     "cluster_correlations",
+    "pairwise_correlation",
     "sectors_frame",
 ]
 
 DEFAULT_HORIZON = 9
 """Bars per block of summed returns for intraday data (P = 9 of §5.4.3); daily data use 1."""
+
+MIN_OVERLAP = 20
+"""Common blocks a pair of symbols needs for its correlation to count (else ρ = 0)."""
 
 
 @dataclass(frozen=True)
@@ -52,27 +59,43 @@ class AutoSectors:
         Merge heights (distance 1 − ρ) of the dendrogram, increasing.
     chosen_by : str
         ``'requested'`` or ``'largest gap'``.
+    correlations : ndarray, shape (S, S)
+        The pairwise-complete ρ clustered on, symbols in the order of ``bars.symbols``.
+    n_short_pairs : int
+        Pairs of symbols with fewer than :data:`MIN_OVERLAP` common blocks (taken as ρ = 0).
     """
 
     sectors: Sectors
     n_blocks: int
     heights: NDArray[np.float64]
     chosen_by: str
+    correlations: NDArray[np.float64]
+    n_short_pairs: int = 0
 
     def describe(self) -> str:
         """One line for the command line."""
         sizes = ", ".join(str(len(m)) for m in self.sectors.members)
+        short = (
+            f"; {self.n_short_pairs} pair(s) of symbols share fewer than {MIN_OVERLAP} blocks "
+            "and count as uncorrelated"
+            if self.n_short_pairs
+            else ""
+        )
         return (
             f"auto sectors: {len(self.sectors.names)} cluster(s) ({self.chosen_by}) of sizes "
             f"{sizes}, from the return correlations of {self.n_blocks:,} blocks of the "
-            "training days"
+            f"training days (each pair over the blocks both symbols have){short}"
         )
 
 
 def _block_returns(
     bars: Bars, days: NDArray[np.datetime64], horizon: int
 ) -> tuple[NDArray[np.float64], int]:
-    """Log returns summed per (block of ``horizon`` bars of a day, symbol) on ``days``."""
+    """Log returns summed per (block of ``horizon`` bars of a day, symbol) on ``days``.
+
+    NaN where a symbol has no return in a block (it had not started, had ended, or had no
+    bar there): a missing bar is no observation, not a zero return.
+    """
     frame = bars.frame
     stamps = frame["timestamp"].to_numpy()
     day = stamps.astype("datetime64[D]")
@@ -99,21 +122,48 @@ def _block_returns(
     position = np.arange(steps.size) - starts[np.cumsum(new_day) - 1]
     block_of_step = np.cumsum(new_day | (position % horizon == 0)) - 1
     n_blocks = int(block_of_step[-1]) + 1
+    where = (block_of_step[step], codes[keep])
     table = np.zeros((n_blocks, len(bars.symbols)))
-    np.add.at(table, (block_of_step[step], codes[keep]), returns[keep])
+    np.add.at(table, where, returns[keep])
+    seen = np.zeros(table.shape, dtype=np.int64)
+    np.add.at(seen, where, 1)
+    table[seen == 0] = np.nan
     return table, n_blocks
 
 
-def _correlation(table: NDArray[np.float64]) -> NDArray[np.float64]:
-    """ρ of the columns of ``table``; a constant column correlates 0 with every other."""
-    centred = table - table.mean(axis=0)
-    norm = np.sqrt((centred**2).sum(axis=0))
-    safe = np.where(norm > 0, norm, 1.0)
-    corr = (centred.T @ centred) / np.outer(safe, safe)
-    corr[norm == 0, :] = 0.0
-    corr[:, norm == 0] = 0.0
+def pairwise_correlation(
+    table: NDArray[np.float64], min_overlap: int = MIN_OVERLAP
+) -> tuple[NDArray[np.float64], int]:
+    """Pairwise-complete ρ of the columns of ``table`` (NaN: not observed).
+
+    Each pair is correlated over the rows where both are observed, with that overlap's own
+    means (as ``pandas.DataFrame.corr`` does), in a few matrix products. A pair with fewer
+    than ``min_overlap`` common rows, or a column constant over the overlap, gets ρ = 0.
+
+    Returns
+    -------
+    corr : ndarray, shape (S, S)
+        1 on the diagonal.
+    n_short : int
+        Pairs (i < j) with too small an overlap.
+    """
+    present = ~np.isnan(table)
+    x = np.where(present, table, 0.0)
+    m = present.astype(np.float64)
+    n = m.T @ m  # common rows of each pair
+    sx = x.T @ m  # Σ x_i over the rows where j is observed too
+    sxx = (x * x).T @ m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean_i = sx / n
+        cov = x.T @ x - sx * mean_i.T
+        var_i = sxx - sx * mean_i
+        denominator = np.sqrt(var_i * var_i.T)
+        corr = np.where(denominator > 1e-300, cov / denominator, 0.0)
+    short = n < max(int(min_overlap), 2)
+    corr[short] = 0.0
     np.fill_diagonal(corr, 1.0)
-    return np.clip(corr, -1.0, 1.0)
+    n_short = int(np.triu(short, k=1).sum())
+    return np.clip(corr, -1.0, 1.0), n_short
 
 
 def cluster_correlations(
@@ -200,7 +250,8 @@ def auto_sectors(
         raise ConfigError(f"horizon must be a positive integer, got {horizon!r}")
     days = np.unique(np.asarray(training_days).astype("datetime64[D]"))
     table, n_blocks = _block_returns(bars, days, horizon)
-    labels, heights, chosen_by = cluster_correlations(_correlation(table), n_clusters)
+    corr, n_short = pairwise_correlation(table)
+    labels, heights, chosen_by = cluster_correlations(corr, n_clusters)
     symbols = np.asarray(bars.symbols, dtype=object)
     members = tuple(tuple(str(s) for s in symbols[labels == g]) for g in range(labels.max() + 1))
     sectors = Sectors(
@@ -211,7 +262,7 @@ def auto_sectors(
         unknown=(),
         source=f"--sectors auto ({len(members)} clusters of return correlations)",
     )
-    return AutoSectors(sectors, n_blocks, heights, chosen_by)
+    return AutoSectors(sectors, n_blocks, heights, chosen_by, corr, n_short)
 
 
 def sectors_frame(sectors: Sectors) -> pd.DataFrame:
