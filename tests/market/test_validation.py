@@ -4,7 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from seqpgm.market.data import validate_bars
+from seqpgm.errors import DataError
+from seqpgm.market.data import LoadPolicy, load_bars, validate_bars
 from tests.market import PROBLEM_COUNTS, corrupt, tiny_bars, write_bars
 
 
@@ -16,7 +17,13 @@ def test_each_problem_is_found_with_count_and_first_rows(tmp_path, bars_frame, k
     assert kind in found, report.format()
     assert found[kind].count == PROBLEM_COUNTS[kind]
     assert found[kind].examples, found[kind]
-    assert not report.ok and "cannot be used as is" in report.format()
+    # The verdict is the one `train` gives under its default policy ...
+    refused = LoadPolicy().to_dict()[kind] == "error"
+    assert report.ok is not refused
+    assert ("cannot be used as is" in report.format()) is refused
+    # ... and under a policy that refuses this kind, the data cannot be used.
+    strict = validate_bars(path, policy=[f"{kind}=error"])
+    assert not strict.ok and "cannot be used as is" in strict.format()
     if kind in {"duplicates", "nonfinite", "ohlc", "negative_volume", "nonpositive"}:
         assert "b.csv line" in found[kind].describe()
 
@@ -116,3 +123,30 @@ def test_a_daily_symbol_among_intraday_ones_is_a_problem(tmp_path, bars_frame):
     assert "row(s) of 1 symbol(s) with one bar a day, in intraday data" in (
         found["mixed_frequency"].message
     )
+
+
+def test_validate_and_train_give_one_verdict_under_one_policy(tmp_path, bars_frame):
+    """`validate` refused late-starting symbols and an 'n/a' close that `train` accepts."""
+    frame = corrupt(bars_frame, "late_start").astype({"close": object})
+    frame.loc[frame.index[40], "close"] = "n/a"
+    path = write_bars(frame, tmp_path / "b.csv")
+    report = validate_bars(path)
+    assert {p.kind for p in report.problems} == {"late_start", "nonfinite"}
+    load_bars(path)  # train's default policy accepts them ...
+    assert report.ok  # ... and so does validate's
+    text = report.format()
+    assert "2 problem(s), each handled by the load policy as `train` will" in text
+    assert "-> policy late_start=keep" in text and "-> policy nonfinite=drop" in text
+    with pytest.raises(DataError, match="nonfinite"):
+        load_bars(path, LoadPolicy(nonfinite="error"))
+    strict = validate_bars(path, policy=["nonfinite=error"])
+    assert not strict.ok and [p.kind for p in strict.refused] == ["nonfinite"]
+    assert "--policy nonfinite=drop accepts them" in strict.format()
+
+
+def test_a_missing_close_is_named_once(tmp_path, bars_frame):
+    """Bars without close printed "absent optional columns: close" beside the real problem."""
+    path = write_bars(bars_frame.drop(columns="close"), tmp_path / "b.csv")
+    text = validate_bars(path).format()
+    assert "required column(s) close not found" in text
+    assert "optional columns: close" not in text

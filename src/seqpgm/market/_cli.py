@@ -92,18 +92,27 @@ def validate(
     data: Annotated[Path, typer.Option(help="Bar file (.csv / .parquet) or a directory of them.")],
     tz: Annotated[str | None, typer.Option(help=TZ_HELP)] = None,
     adjust: Annotated[bool, typer.Option(help=ADJUST_HELP)] = False,
+    policy: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Load policy KEY=VALUE, repeatable, as `train --policy` takes it: the verdict "
+            "is train's under the same policy (default: train's defaults)."
+        ),
+    ] = None,
 ) -> None:
-    """Check bar data and print a report; exit 1 when it cannot be used as is.
+    """Check bar data and print a report; exit 1 when `train` would refuse it.
 
     Looks for missing columns, rows without a timestamp, unsorted or duplicated rows, NaN /
     inf, prices ≤ 0, high < low or open / close outside [low, high], negative volume, rows
     that do not fit the data's frequency (daily / intraday), gaps, and symbols that start late
     or end early, each with a count and the first rows. Files of a directory that are not bar
-    files are skipped and listed.
+    files are skipped and listed. Each problem is judged by the load policy, as `train` judges
+    it: those it handles (sorts, drops, keeps, fills) are listed with what it does; only those
+    it refuses make the data unusable (exit 1).
     """
     from seqpgm.market.data import validate_bars
 
-    report = validate_bars(data, tz=tz, adjust=adjust)
+    report = validate_bars(data, tz=tz, adjust=adjust, policy=policy)
     typer.echo(report.format())
     if not report.ok:
         raise typer.Exit(code=1)

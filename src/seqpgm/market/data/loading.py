@@ -115,6 +115,11 @@ class LoadPolicy:
         check_known_keys(pairs, _CHOICES, "load policy", what="policy key")
         return cls(**pairs)
 
+    @staticmethod
+    def choices() -> dict[str, tuple[str, ...]]:
+        """Every key and its choices, the default first."""
+        return dict(_CHOICES)
+
     def to_dict(self) -> dict[str, str]:
         """Plain mapping, for JSON."""
         return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -10,6 +10,7 @@ import dataclasses
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -78,6 +79,10 @@ class ValidationReport:
     notes : tuple of str
         What reading did besides mapping columns: files skipped, time zones converted,
         prices adjusted (or an adjusted close left unused).
+    policy : dict or None
+        The load policy judged by (``LoadPolicy.to_dict()``): a problem whose policy is not
+        ``error`` is one ``train`` handles, and does not make the data unusable. None: every
+        problem does.
     """
 
     source: str
@@ -92,11 +97,21 @@ class ValidationReport:
     last: str
     problems: tuple[Problem, ...]
     notes: tuple[str, ...] = ()
+    policy: dict[str, str] | None = None
+
+    def _action(self, problem: Problem) -> str:
+        """What the policy does with ``problem`` (``error`` for what no policy handles)."""
+        return "error" if self.policy is None else self.policy.get(problem.kind, "error")
+
+    @property
+    def refused(self) -> tuple[Problem, ...]:
+        """The problems the policy refuses (``train`` stops on them)."""
+        return tuple(p for p in self.problems if self._action(p) == "error")
 
     @property
     def ok(self) -> bool:
-        """True when the data can be used as is."""
-        return not self.problems
+        """True when ``train`` accepts the data under the policy (same verdict as loading)."""
+        return not self.refused
 
     def format(self) -> str:
         """The report as printed by ``seqpgm market validate``."""
@@ -109,16 +124,39 @@ class ValidationReport:
             lines.append(f"renamed: {', '.join(self.renamed)}")
         if self.ignored:
             lines.append(f"ignored columns: {', '.join(self.ignored)}")
-        missing = [c for c in NUMERIC if c not in self.columns]
+        # A required column that is absent is a problem below, not an optional column.
+        missing = [c for c in NUMERIC if c not in self.columns and c not in REQUIRED]
         if missing:
             lines.append(f"absent optional columns: {', '.join(missing)}")
         lines.extend(f"note: {note}" for note in self.notes)
-        if self.ok:
+        refused = self.refused
+        handled = [p for p in self.problems if p not in refused]
+        if not self.problems:
             lines.append("no problems: the data can be used as is")
+        elif not refused:
+            lines.append(
+                f"{len(handled)} problem(s), each handled by the load policy as `train` will: "
+                "the data can be used"
+            )
         else:
-            lines.append(f"{len(self.problems)} problem(s); the data cannot be used as is:")
-            lines.extend(f"  {p.describe()}" for p in self.problems)
+            lines.append(
+                f"{len(refused)} problem(s) that the load policy refuses; the data cannot be "
+                "used as is:"
+            )
+            lines.extend(f"  {p.describe()}{_accept_hint(p)}" for p in refused)
+            if handled:
+                lines.append(f"{len(handled)} more that the load policy handles:")
+        lines.extend(f"  {p.describe()} -> policy {p.kind}={self._action(p)}" for p in handled)
         return "\n".join(lines)
+
+
+def _accept_hint(problem: Problem) -> str:
+    """``; --policy KIND=CHOICE accepts them`` where a policy choice other than error exists."""
+    from seqpgm.market.data.loading import LoadPolicy  # loading imports this module
+
+    choices = LoadPolicy.choices().get(problem.kind, ())
+    accepting = [c for c in choices if c != "error"]
+    return f"; --policy {problem.kind}={accepting[0]} accepts them" if accepting else ""
 
 
 def _locate(frame: pd.DataFrame, sources: Sequence[_Source], rows: NDArray) -> list[str]:
@@ -498,7 +536,10 @@ def _validate(
 
 
 def validate_bars(
-    path: str | os.PathLike[str], tz: str | None = None, adjust: bool = False
+    path: str | os.PathLike[str],
+    tz: str | None = None,
+    adjust: bool = False,
+    policy: Any = None,
 ) -> ValidationReport:
     """Check bar data without changing it.
 
@@ -517,13 +558,22 @@ def validate_bars(
         The exchange's time zone, for tz-aware timestamps (see :func:`read_bars`).
     adjust : bool
         Back-adjust the prices by an adjusted close (see :func:`read_bars`).
+    policy : LoadPolicy or sequence of str or dict, optional
+        The load policy to judge by, as ``train --policy`` takes it (default: its
+        defaults). The verdict (:attr:`ValidationReport.ok`) is the one loading gives:
+        problems the policy handles are listed with what it does, and only those it refuses
+        make the data unusable.
 
     Raises
     ------
     ConfigError
-        For an unknown time zone.
+        For an unknown time zone or policy.
     DataError
         When the files cannot be read at all (see :func:`read_bars`).
     """
+    from seqpgm.market.data.loading import LoadPolicy  # loading imports this module
+
+    chosen = policy if isinstance(policy, LoadPolicy) else LoadPolicy.parse(policy)
     reading = _read(path, tz, adjust)
-    return _validate(str(path), reading.frame, reading.sources, reading.notes)
+    report = _validate(str(path), reading.frame, reading.sources, reading.notes)
+    return dataclasses.replace(report, policy=chosen.to_dict())
