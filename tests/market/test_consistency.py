@@ -1,6 +1,7 @@
 """Fig. 5.3's consistency measure c_ij = −‖d_ij‖₁ over intervals of P steps."""
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from seqpgm.errors import DataError, InputError
@@ -53,6 +54,13 @@ def test_consistency_figure_of_a_run(market, tmp_path):
     train(config, tmp_path / "mrf", **QUIET)
     line = consistency_figure(tmp_path / "mrf", "S1", tmp_path / "fig.png")
     assert (tmp_path / "fig.png").stat().st_size > 0 and "sector S1 (3 symbols)" in line
+    # A constant answer scores +1.000 against itself: the line must say what that is.
+    frame = pd.read_parquet(tmp_path / "mrf" / "predictions.parquet")
+    frame["pred_mrf"] = 0
+    frame.to_parquet(tmp_path / "mrf" / "predictions.parquet", index=False)
+    constant = consistency_figure(tmp_path / "mrf", "S1", tmp_path / "fig.png").splitlines()
+    assert "model + MRF +1.000" in constant[0]
+    assert constant[-1].startswith("warning: the model + MRF answers 'not up' for at least 99%")
     with pytest.raises(InputError, match=r"'S9' is not a sector of .*; its sectors: S0, S1"):
         consistency_figure(tmp_path / "mrf", "S9", tmp_path / "no.png")
     plain = TrainConfig(data=config.data, model="lstm", epochs=1, lag=10, hidden=4)

@@ -109,3 +109,21 @@ def test_other_data_is_scored_only_outside_the_runs_training_and_validation_days
     again = evaluate(run, data=copy, split="test", echo=lines.append)
     assert not any(line.startswith("WARNING") for line in lines)
     assert again["n"] == trained["n"] and again["accuracy"] == trained["accuracy"]
+
+
+def test_an_mrf_runs_validation_figures_are_said_to_be_in_sample(market, tmp_path):
+    """`evaluate --split val` of an MRF run reported the MRF's 'gain' on the days stage 2 was
+    fitted on without a word."""
+    config = TrainConfig(
+        data=str(market / "bars.parquet"), sectors=str(market / "sectors.csv"), **TINY,
+        model="darnn-mrf", e2e_epochs=0, **MRF,
+    )  # fmt: skip
+    run = tmp_path / "run"
+    train(config, run, **QUIET)
+    lines = []
+    val = evaluate(run, split="val", echo=lines.append)
+    assert "stage 2 fitted the MRF on these validation days" in val["in_sample"]
+    assert f"note: in-sample: {val['in_sample']}" in lines
+    test = evaluate(run, echo=QUIET["echo"])
+    assert "in_sample" not in test
+    assert "in-sample" in evaluate(run, split="train", echo=QUIET["echo"])["in_sample"]

@@ -32,6 +32,7 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from seqpgm.errors import DataError, InputError
+from seqpgm.market.metrics import CONSTANT_SHARE, constant_prediction
 
 __all__ = ["SCALES", "consistency_figure", "consistency_matrix"]
 
@@ -131,7 +132,9 @@ def consistency_figure(
     Returns
     -------
     str
-        A line with what was drawn and the mean off-diagonal c̃ of each panel.
+        A line with what was drawn and the mean off-diagonal c̃ of each panel, and a warning
+        line for each of the model and the model + MRF that answers one class for at least
+        99 % of the sector's test samples (its c̃ ≈ +1 then says nothing).
 
     Raises
     ------
@@ -171,7 +174,17 @@ def consistency_figure(
         out, panels, members, f"{sector}: consistency c_ij over intervals of P = {interval}"
     )
     means = ", ".join(f"{k} {np.nanmean(v[off]):+.3f}" for k, v in panels.items())
-    return (
+    lines = [
         f"wrote {out}: sector {sector} ({len(members)} symbols), {stamps.size:,} test steps in "
         f"intervals of {interval}; mean off-diagonal consistency: {means}"
-    )
+    ]
+    # A constant answer agrees with itself everywhere: c = +1 that says nothing learned.
+    for title, name in (("model", "pred"), ("model + MRF", "pred_mrf")):
+        constant = constant_prediction(chosen[name].to_numpy())
+        if constant:
+            lines.append(
+                f"warning: the {title} answers {constant!r} for at least {CONSTANT_SHARE:.0%} "
+                f"of the sector's test samples: its consistency is that of a constant answer, "
+                "not of co-movement it learned"
+            )
+    return "\n".join(lines)

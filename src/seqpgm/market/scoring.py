@@ -199,6 +199,8 @@ def _summary(metrics: dict[str, Any]) -> list[str]:
                 f"answer here, accuracy {trained['accuracy']:.2%}"
             )
         lines.append(line)
+    if metrics.get("in_sample"):
+        lines.append(f"note: in-sample: {metrics['in_sample']}")
     constant = metrics.get("constant_prediction")
     if constant:
         lines.append(

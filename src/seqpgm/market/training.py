@@ -1051,6 +1051,29 @@ def _outside_fitted_days(
     )
 
 
+def _in_sample(config: TrainConfig, split: str, chosen_on_val: bool) -> str | None:
+    """What of a run's own ``split`` it was fitted on, in words, or None (the test days)."""
+    if split == "train":
+        return "the network was trained on these days: every figure is in-sample"
+    if split == "all":
+        return (
+            "these samples include the training (and validation) days: their figures are "
+            "in-sample, only the test days' are not"
+        )
+    if split == "val" and config.has_mrf:
+        e2e = " and the end-to-end stage kept its epoch by them" if config.e2e_epochs else ""
+        return (
+            f"stage 2 fitted the MRF on these validation days{e2e}: the MRF's figures and its "
+            "gain here are in-sample, not a measure of what it adds on unseen days"
+        )
+    if split == "val" and chosen_on_val:
+        return (
+            "the epoch evaluated was chosen by these days' accuracy: its figures here are "
+            "optimistic"
+        )
+    return None
+
+
 def _saved_stages(loaded: Run, dataset: MarketDataset, split: str) -> tuple[nn.Module, Any, Any]:
     """The network scored alone, and the MRF stages, of a loaded run, as training scored them.
 
@@ -1138,6 +1161,9 @@ def evaluate(
     metrics = _score(network, dataset, config, split, target, sectors, train_labels, mrf, two_stage)
     metrics["epoch_evaluated"] = loaded.epoch_evaluated
     metrics["data"] = source
+    in_sample = _in_sample(config, split, loaded.epoch_evaluated != loaded.epoch)
+    if data is None and in_sample:
+        metrics["in_sample"] = in_sample
     write_json(target / "metrics.json", metrics)
     for line in _summary(metrics):
         echo(line)
