@@ -405,6 +405,11 @@ def _e2e_report(saved: dict[str, Any]) -> dict[str, Any]:
     return {k: saved[k] for k in _E2E_REPORT_KEYS if k in saved}
 
 
+def _signed(value: float) -> str:
+    """``+ 0.053`` or ``− 0.053``: an intercept after a sum, never ``+ -0.053``."""
+    return f"{'−' if value < 0 else '+'} {abs(value):.3f}"
+
+
 def run_end_to_end(
     model: nn.Module,
     stage: MRFStage,
@@ -504,8 +509,8 @@ def run_end_to_end(
     echo(
         f"end-to-end stage: {config.e2e_epochs} epoch(s) of eq. 5.1's sub-gradient over the "
         f"training days in {result.seconds:.1f} s; {kept} by the validation days' MAP accuracy "
-        f"(two-stage {result.start_score:.2%}); unary map {np.round(tuned.weights, 3)} + "
-        f"{tuned.intercept:.3f} (stage 2: {np.round(head.unary_weights_, 3)} + "
-        f"{head.intercept_:.3f})"
+        f"(two-stage {result.start_score:.2%}); unary map {np.round(tuned.weights, 3)} "
+        f"{_signed(tuned.intercept)} (stage 2: {np.round(head.unary_weights_, 3)} "
+        f"{_signed(head.intercept_)})"
     )
     return MRFStage(None, test_logits, pred_up, unary_diff, report)

@@ -128,7 +128,8 @@ class Sectors:
             shown = ", ".join(self.unassigned[:5]) + (" …" if len(self.unassigned) > 5 else "")
             text += f"; {len(self.unassigned)} symbol(s) without a sector: {shown}"
         if self.unknown:
-            text += f"; {len(self.unknown)} listed symbol(s) not in the data left out"
+            shown = ", ".join(self.unknown[:5]) + (" …" if len(self.unknown) > 5 else "")
+            text += f"; {len(self.unknown)} listed symbol(s) not in the data left out: {shown}"
         return text
 
 

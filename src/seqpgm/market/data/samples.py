@@ -360,6 +360,15 @@ def make_dataset(
     day_split = split_days(days, test_fraction, val_fraction)
     computed = feature_frame(frame, feature_set, bars.frequency, bars.source)
     notes = list(computed.notes)
+    if feature_set == "market":
+        # The market set is whatever of OHLCV + amount the data have: say what it lacks, so
+        # that fewer features are never a silent difference between two datasets.
+        absent = [c for c in ("open", "high", "low", "volume", "amount") if c not in frame]
+        if absent:
+            notes.append(
+                f"features: the data have no {', '.join(absent)}, so the market set is "
+                f"{', '.join(computed.names)} ({len(computed.names)} of 6 features)"
+            )
     # Bars are sorted by symbol: codes in order of appearance index bars.symbols.
     codes = pd.factorize(frame["symbol"].to_numpy())[0].astype(np.int32)
     row_split = day_split[np.searchsorted(days, day_of_row)]
