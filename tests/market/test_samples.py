@@ -329,7 +329,11 @@ def test_daily_dataset_by_hand(tmp_path):
         ds.windows(np.array([0, 7]))[:, :, 0], ds.features[[[0, 1], [9, 10]], 0]
     )
     assert ds.windows(np.array([0])).shape == (1, 2, 1)
-    assert len(ds) == 8 and ds.target_index == 0 and ds.notes == ()
+    assert len(ds) == 8 and ds.target_index == 0
+    assert ds.notes == (  # close only: the one market feature, and said so
+        "features: the data have no open, high, low, volume, amount, so the market set is "
+        "close (1 of 6 features)",
+    )
 
 
 def test_intraday_windows_restart_every_day(tmp_path):
@@ -383,9 +387,9 @@ def test_symbol_without_training_days_is_left_out_and_said(tmp_path):
     )
     bars = load_bars(write_bars(frame, tmp_path / "late.csv"))
     ds = make_dataset(bars, lag=1, test_fraction=0.4)
-    assert ds.notes == (
+    assert ds.notes[-1] == (
         "1 symbol(s) have no bars in the training days, so no scaling statistics; their 2 "
-        "bar(s) are left out: B",
+        "bar(s) are left out: B"
     )
     np.testing.assert_array_equal(ds.rows, [0, 1, 2, 3, 4])
     assert set(ds.sample_symbols()) == {0}
