@@ -271,3 +271,12 @@ def test_unfinished_runs_go_below_the_table(tmp_path):
     ]
     only = format_runs_table(read_runs([stopped]))
     assert only.splitlines()[0] == "no finished run to tabulate"
+
+
+def test_a_finished_run_lacking_a_metric_is_named(tmp_path):
+    run = _run(tmp_path / "a", "lstm", "/x/synth/bars.parquet", 0, 0.6)
+    metrics = json.loads((run / "metrics.json").read_text())
+    del metrics["f1"]
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    with pytest.raises(DataError, match=r"a/metrics\.json: the test metrics lack 'f1'"):
+        read_runs([run])

@@ -213,7 +213,8 @@ def read_runs(runs: Sequence[str | os.PathLike[str]], stages: bool = False) -> l
             try:
                 scores = {k: float(level[k]) for k in METRICS}
             except (KeyError, TypeError, ValueError) as exc:
-                raise DataError(f"{run / 'metrics.json'}: {stage} lacks {exc}") from None
+                what = f"{stage} lacks" if stage else "the test metrics lack"
+                raise DataError(f"{run / 'metrics.json'}: {what} {exc}") from None
             rate = level.get("predicted_up_rate")
             constant = None if rate is None else constant_class(float(rate))
             result = RunResult(run, features, model, settings, source, scores, majority, stage)
