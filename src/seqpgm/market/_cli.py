@@ -3,6 +3,7 @@ sweep."""
 
 from __future__ import annotations
 
+import json
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
@@ -91,18 +92,27 @@ def validate(
     data: Annotated[Path, typer.Option(help="Bar file (.csv / .parquet) or a directory of them.")],
     tz: Annotated[str | None, typer.Option(help=TZ_HELP)] = None,
     adjust: Annotated[bool, typer.Option(help=ADJUST_HELP)] = False,
+    policy: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Load policy KEY=VALUE, repeatable, as `train --policy` takes it: the verdict "
+            "is train's under the same policy (default: train's defaults)."
+        ),
+    ] = None,
 ) -> None:
-    """Check bar data and print a report; exit 1 when it cannot be used as is.
+    """Check bar data and print a report; exit 1 when `train` would refuse it.
 
     Looks for missing columns, rows without a timestamp, unsorted or duplicated rows, NaN /
     inf, prices ≤ 0, high < low or open / close outside [low, high], negative volume, rows
     that do not fit the data's frequency (daily / intraday), gaps, and symbols that start late
     or end early, each with a count and the first rows. Files of a directory that are not bar
-    files are skipped and listed.
+    files are skipped and listed. Each problem is judged by the load policy, as `train` judges
+    it: those it handles (sorts, drops, keeps, fills) are listed with what it does; only those
+    it refuses make the data unusable (exit 1).
     """
     from seqpgm.market.data import validate_bars
 
-    report = validate_bars(data, tz=tz, adjust=adjust)
+    report = validate_bars(data, tz=tz, adjust=adjust, policy=policy)
     typer.echo(report.format())
     if not report.ok:
         raise typer.Exit(code=1)
@@ -483,6 +493,42 @@ DEMO_MODELS = ("darnn-mrf",)
 the two stages before the end-to-end one (``market table --stages``)."""
 
 
+def demo_verdict(metrics: dict, quick: bool) -> str:
+    """The demo's plain word on the MRF: a real gain, or none on this data, and why.
+
+    A gain counts only when the model with the MRF is no constant answer, beats its own
+    network and beats the best constant answer on the test samples; otherwise the line says
+    so, and (``quick``) that the little market is the reason.
+    """
+    majority = metrics["baselines"]["majority"]
+    gain = 100 * metrics["mrf_gain"]["accuracy"]
+    where = (
+        "on this little market (--quick: 3 stocks, 3 days, nothing to learn)"
+        if quick
+        else "on this market"
+    )
+    constant = metrics.get("constant_prediction")
+    if constant:
+        return (
+            f"the MRF: no real gain {where}. DARNN+MRFs answers {constant!r} for (nearly) every "
+            f"test sample, the constant answer; its accuracy {metrics['accuracy']:.2%} and its "
+            f"'gain' of {gain:+.2f} points are that constant's. "
+            + ("`seqpgm demo` without --quick shows a real one." if quick else "")
+        ).strip()
+    if gain <= 0 or metrics["accuracy"] <= majority["accuracy"]:
+        return (
+            f"the MRF: no real gain {where} ({gain:+.2f} points over DARNN alone; "
+            f"{metrics['accuracy']:.2%} against {majority['accuracy']:.2%} for always "
+            f"{majority['predicts']!r})."
+            + (" `seqpgm demo` without --quick shows a real one." if quick else "")
+        )
+    return (
+        f"the MRF's gain {where}: {gain:+.2f} points of accuracy over DARNN alone, "
+        f"{metrics['accuracy']:.2%} against {majority['accuracy']:.2%} for always "
+        f"{majority['predicts']!r}."
+    )
+
+
 def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     """Table 5.2's chain on the default synthetic lead-lag market, printed as the table.
 
@@ -495,7 +541,8 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     market, so fewer epochs show an MRF on logits without signal; with 3 epochs the demo
     printed DARNN 57.99 % → DARNN+MRFs 60.71 % in 4 min 26 s on one idle core. ``quick``
     trains on a market of 3 days of 3 stocks in one sector instead (for tests: seconds,
-    nothing learned).
+    nothing learned); the last line (:func:`demo_verdict`) says whether the MRF shows a real
+    gain, and says plainly when it does not.
 
     Parameters
     ----------
@@ -559,6 +606,8 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     names = " ".join(map(str, runs))
     typer.echo(f"-- table 5.2's layout (seqpgm market table --stages {names}) --")
     typer.echo(table)
+    metrics = json.loads((out / "darnn-mrf" / "metrics.json").read_text(encoding="utf-8"))
+    typer.echo(demo_verdict(metrics, quick))
     typer.echo("-- fig. 5.3 for sector S0 (seqpgm market consistency) --")
     typer.echo(consistency_figure(out / "darnn-mrf", "S0", out / "consistency.png"))
     return table

@@ -48,7 +48,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -916,7 +916,9 @@ class Run:
 
     ``partial`` is set when training was stopped inside an epoch (the weights are those of
     that moment; ``train(..., resume=True)`` finishes the run). ``end_to_end`` is True for an
-    MRF model whose end-to-end stage ran: ``model`` then holds the weights after it.
+    MRF model whose end-to-end stage ran: ``model`` then holds the weights after it, and
+    ``stage1`` the network as stage 1 left it (what the two-stage model and "stage 1 alone"
+    are scored with); for every other run ``stage1`` is ``model``.
     """
 
     path: Path
@@ -928,6 +930,7 @@ class Run:
     saved: dict[str, Any]
     partial: dict[str, Any] | None = None
     end_to_end: bool = False
+    stage1: nn.Module | None = None
 
 
 def load_run(run: str | os.PathLike[str]) -> Run:
@@ -948,27 +951,30 @@ def load_run(run: str | os.PathLike[str]) -> Run:
         n_features, target = len(saved["data"]["feature_names"]), int(saved["data"]["target_index"])
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(f"{path}: config.json or checkpoint.pt is incomplete ({exc!r})") from None
-    with torch.random.fork_rng(devices=[]):
-        model = build_model(
-            config.network,
-            n_features,
-            target,
-            config.lag,
-            config.n_classes,
-            config.hidden,
-            config.dropout,
-            config.hidden_low,
-        )
+
+    def network(weights: Any, where: Path) -> nn.Module:
+        with torch.random.fork_rng(devices=[]):
+            model = build_model(
+                config.network,
+                n_features,
+                target,
+                config.lag,
+                config.n_classes,
+                config.hidden,
+                config.dropout,
+                config.hidden_low,
+            )
+        _restore(model, weights, where, "model")
+        return model.eval()
+
     weights = checkpoint["best"] if checkpoint["best"] is not None else checkpoint["model"]
-    _restore(model, weights, path / "checkpoint.pt", "model")
+    stage1 = network(weights, path / "checkpoint.pt")
     end_to_end = bool(config.has_mrf and config.e2e_epochs)
-    if end_to_end:
-        _restore(model, _end_to_end_weights(path), path / E2E_FILE, "model")
-    model.eval()
+    model = network(_end_to_end_weights(path), path / E2E_FILE) if end_to_end else stage1
     epoch = int(checkpoint["epoch"])
     evaluated = checkpoint["best_epoch"] or epoch
     partial = checkpoint.get("partial")
-    return Run(path, config, model, scaler, epoch, evaluated, saved, partial, end_to_end)
+    return Run(path, config, model, scaler, epoch, evaluated, saved, partial, end_to_end, stage1)
 
 
 def _end_to_end_weights(run: Path) -> Any:
@@ -984,6 +990,107 @@ def _end_to_end_weights(run: Path) -> Any:
         return state["model"]
     except Exception as exc:
         raise DataError(f"{path} cannot be read as end-to-end weights ({exc!r})") from None
+
+
+def _fitted_days(days: dict[str, Any]) -> tuple[np.datetime64, np.datetime64] | None:
+    """First and last day the run fitted anything on: its training and validation days.
+
+    The splits are consecutive runs of days (train, then val, then test), so the two ends
+    recorded in config.json bound them.
+    """
+    fitted = [days[name] for name in ("train", "val") if days.get(name)]
+    if not fitted:
+        return None
+    return np.datetime64(fitted[0][0], "D"), np.datetime64(fitted[-1][1], "D")
+
+
+def _outside_fitted_days(
+    dataset: MarketDataset, days: dict[str, Any], split: str, echo: Echo
+) -> MarketDataset:
+    """``dataset`` without the samples that predict a day the run trained or validated on.
+
+    Other data is split anew by its own days; the run's training and validation days can
+    fall into any of its splits. Scoring their samples would score the model on labels it
+    was fitted on (and an MRF model's map on the days stage 2 was fitted on), so they are
+    left out, loudly.
+
+    Raises
+    ------
+    DataError
+        When every sample of ``split`` predicts such a day.
+    """
+    bounds = _fitted_days(days)
+    if bounds is None:
+        return dataset
+    first, last = bounds
+    predicted = dataset.target_times().astype("datetime64[D]")
+    inside = (predicted >= first) & (predicted <= last)
+    chosen = np.zeros(len(dataset), dtype=bool)
+    chosen[dataset.indices(split)] = True
+    overlap = inside & chosen
+    if not overlap.any():
+        return dataset
+    hit = np.unique(predicted[overlap])
+    span = f"{hit[0]!s} … {hit[-1]!s}, {hit.size} day(s)"
+    kept = int((chosen & ~inside).sum())
+    if kept == 0:
+        raise DataError(
+            f"every {split} sample of the data predicts a day the run trained or validated on "
+            f"({first!s} … {last!s}; the data's: {span}): scoring them would score the "
+            "model on what it was fitted on; evaluate on days after "
+            f"{last!s}, or on the run's own data"
+        )
+    echo(
+        f"WARNING: {int(overlap.sum()):,} of the {int(chosen.sum()):,} {split} samples of the "
+        f"data predict days the run trained or validated on ({span}; the run fitted on "
+        f"{first!s} … {last!s}): left out; scoring the other {kept:,}"
+    )
+    keep = ~inside
+    return replace(
+        dataset, ends=dataset.ends[keep], label3=dataset.label3[keep], split=dataset.split[keep]
+    )
+
+
+def _in_sample(config: TrainConfig, split: str, chosen_on_val: bool) -> str | None:
+    """What of a run's own ``split`` it was fitted on, in words, or None (the test days)."""
+    if split == "train":
+        return "the network was trained on these days: every figure is in-sample"
+    if split == "all":
+        return (
+            "these samples include the training (and validation) days: their figures are "
+            "in-sample, only the test days' are not"
+        )
+    if split == "val" and config.has_mrf:
+        e2e = " and the end-to-end stage kept its epoch by them" if config.e2e_epochs else ""
+        return (
+            f"stage 2 fitted the MRF on these validation days{e2e}: the MRF's figures and its "
+            "gain here are in-sample, not a measure of what it adds on unseen days"
+        )
+    if split == "val" and chosen_on_val:
+        return (
+            "the epoch evaluated was chosen by these days' accuracy: its figures here are "
+            "optimistic"
+        )
+    return None
+
+
+def _saved_stages(loaded: Run, dataset: MarketDataset, split: str) -> tuple[nn.Module, Any, Any]:
+    """The network scored alone, and the MRF stages, of a loaded run, as training scored them.
+
+    Training scores "stage 1 alone" with the network stage 1 left, the two-stage model with
+    that network and stage 2's map, and the final model with the end-to-end stage's network
+    and map; so does this (``None`` for the stages a run lacks).
+    """
+    if not loaded.config.has_mrf:
+        return loaded.model, None, None
+    from seqpgm.market.stage2 import saved_stage
+
+    stage1 = loaded.stage1 if loaded.stage1 is not None else loaded.model
+    if not loaded.end_to_end:
+        return stage1, saved_stage(loaded.path, stage1, dataset, split), None
+    two_stage = saved_stage(loaded.path, stage1, dataset, split)
+    final = saved_stage(loaded.path, loaded.model, dataset, split, end_to_end=True)
+    return stage1, final, two_stage
 
 
 def evaluate(
@@ -1005,12 +1112,16 @@ def evaluate(
         Run directory written by :func:`train`.
     data : path-like, optional
         Other bar data with the same features and (a subset of the) symbols; the run's own
-        data when omitted. They are scaled with the run's training statistics.
+        data when omitted. They are scaled with the run's training statistics and split by
+        their own days; samples that predict a day of the run's training or validation days
+        (config.json) are left out, with a warning naming those days.
     split : {'test', 'val', 'train', 'all'}
         The days to evaluate, split as in training.
     out : path-like, optional
-        Where to write; default the run directory for its own data and test split (the
-        numbers training wrote), otherwise ``RUN/eval-<data name>-<split>``.
+        Where to write; default ``RUN/eval-<data name>-<split>``. Never the run directory
+        itself: evaluation leaves what training wrote as it is (on the run's own data and
+        test split it reproduces those numbers exactly, every stage of an MRF model
+        included).
     echo : callable
         Where the lines go.
     tz : str, optional
@@ -1027,6 +1138,8 @@ def evaluate(
     _, dataset = _prepare(config, source, echo, scaler=loaded.scaler, tz=check_zone(tz))
     if data is None and dataset.fingerprint() != loaded.saved["data"]["fingerprint"]:
         echo(f"note: the data at {source} changed since the run was trained")
+    if data is not None:
+        dataset = _outside_fitted_days(dataset, loaded.saved["data"].get("days", {}), split, echo)
     partial = loaded.partial
     if partial is not None:
         echo(
@@ -1036,18 +1149,21 @@ def evaluate(
         )
     sectors = _run_sectors(config, loaded.path, dataset.symbols)
     if out is None:
-        own = data is None and split == "test"
-        out = loaded.path if own else loaded.path / f"eval-{Path(source).stem}-{split}"
+        out = loaded.path / f"eval-{Path(source).stem}-{split}"
+    if Path(out).resolve() == loaded.path.resolve():
+        raise InputError(
+            f"--out {out} is the run directory: evaluation never replaces what training wrote "
+            "there; choose another directory (default RUN/eval-<data>-<split>)"
+        )
     target = output_dir(out)
     train_labels = loaded.saved["data"].get("train_labels") or _train_labels(dataset, config.labels)
-    mrf = None
-    if config.has_mrf:
-        from seqpgm.market.stage2 import saved_stage
-
-        mrf = saved_stage(loaded.path, loaded.model, dataset, split, loaded.end_to_end)
-    metrics = _score(loaded.model, dataset, config, split, target, sectors, train_labels, mrf)
+    network, mrf, two_stage = _saved_stages(loaded, dataset, split)
+    metrics = _score(network, dataset, config, split, target, sectors, train_labels, mrf, two_stage)
     metrics["epoch_evaluated"] = loaded.epoch_evaluated
     metrics["data"] = source
+    in_sample = _in_sample(config, split, loaded.epoch_evaluated != loaded.epoch)
+    if data is None and in_sample:
+        metrics["in_sample"] = in_sample
     write_json(target / "metrics.json", metrics)
     for line in _summary(metrics):
         echo(line)
