@@ -6,6 +6,7 @@ one is checked against log(p + 1e-5) computed by hand from the exact one.
 """
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -145,3 +146,101 @@ def test_unknown_values_are_refused(algo, key, value, message):
 def test_log_prob_is_no_setting_of_algorithms_without_it(algo):
     with pytest.raises(ConfigError, match="log_prob"):
         ALGORITHMS[algo].config_class.from_dict({"log_prob": "exact"})
+
+
+def test_a_preset_fills_what_the_run_does_not_set_and_is_recorded(tmp_path):
+    import json
+
+    from seqpgm.rl.training import train
+
+    run = tmp_path / "run"
+    train(
+        algo="sa",
+        env="HalfCheetah-v5",
+        steps=64,
+        out=run,
+        hparams={"rollout_length": 32, "epochs": 1, "minibatch_size": 32, "query": "thesis"},
+        progress=False,
+        echo=lambda _: None,
+        preset="author",
+    )
+    config = json.loads((run / "config.json").read_text())
+    assert config["preset"] == "author" and config["num_envs"] == 4  # the author's count
+    hparams = config["hparams"]
+    assert hparams["skill_entropy_coef"] == 0.01 and hparams["state_dependent_std"] is True
+    assert hparams["time_limit"] == "terminal"
+    assert hparams["query"] == "thesis"  # the run's own setting wins over the preset's
+    # a resume keeps it; another preset is refused, naming both
+    with pytest.raises(Exception, match="preset = 'author'.*'upstream'"):
+        train(out=run, resume=True, preset="upstream", progress=False, echo=lambda _: None)
+
+
+@pytest.mark.parametrize(
+    ("name", "algo", "message"),
+    [
+        ("upstream", "sa", "preset 'upstream' is for ppo, oc, ppoc, ahp, dac, not 'sa'"),
+        ("author", "dac", "preset 'author' is for sa, not 'dac'"),
+        ("fast", "sa", "preset must be one of author, upstream, got 'fast'"),
+    ],
+)
+def test_a_preset_for_another_algorithm_or_unknown_is_refused(name, algo, message):
+    from seqpgm.rl.presets import preset_settings
+
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        preset_settings(name, algo, "Swimmer-v5")
+
+
+def test_upstream_gives_each_baseline_what_it_has():
+    from seqpgm.rl.presets import preset_settings
+
+    for algo in ["ppo", "oc", "ppoc", "ahp", "dac"]:
+        hparams, num_envs = preset_settings("upstream", algo, "HumanoidStandup-v5")
+        ALGORITHMS[algo].config_class.from_dict(hparams)  # every setting is the algorithm's
+        assert hparams["time_limit"] == "terminal" and num_envs == 1
+        assert ("log_prob" in hparams) == (algo in DENSITY_ALGOS)
+
+
+def test_sweep_entries_name_presets_and_seeds_by_entry(tmp_path):
+    from seqpgm.sweep.rl import plan_rl_sweep
+
+    config = tmp_path / "grid.toml"
+    config.write_text(
+        '[grid]\nenvs = ["HalfCheetah-v5"]\nalgos = ["sa", "sa+author", "dac+upstream"]\n'
+        "seeds = [0]\nsteps = 1000\n[seeds_by_algo]\nsa = [0, 1]\n"
+        '[hparams."sa+author"]\nrollout_length = 64\n'
+    )
+    plan = plan_rl_sweep(config, tmp_path / "out")
+    runs = {run.name: run.arguments for run in plan.runs}
+    assert list(runs) == [
+        "HalfCheetah-v5_sa_s0",
+        "HalfCheetah-v5_sa+author_s0",
+        "HalfCheetah-v5_dac+upstream_s0",
+        "HalfCheetah-v5_sa_s1",
+    ]
+    author = runs["HalfCheetah-v5_sa+author_s0"]
+    assert (author["algo"], author["preset"], author["num_envs"]) == ("sa", "author", 4)
+    assert author["hparams"]["rollout_length"] == 64 and author["hparams"]["query"] == "two_token"
+    assert runs["HalfCheetah-v5_dac+upstream_s0"]["hparams"]["log_prob"] == "density_plus_1e-5"
+    assert runs["HalfCheetah-v5_sa_s0"]["preset"] is None
+    config.write_text(config.read_text().replace('"dac+upstream"', '"sa+upstream"'))
+    with pytest.raises(ConfigError, match="'sa\\+upstream': preset 'upstream' is for"):
+        plan_rl_sweep(config, tmp_path / "out")
+
+
+def test_tables_label_a_preset_run_algo_plus_preset(tmp_path):
+    import json
+
+    from seqpgm.rl.analysis._runs import load_runs
+    from seqpgm.rl.training import PROGRESS_COLUMNS
+
+    for name, preset in (("a", None), ("b", "author")):
+        run = tmp_path / name
+        run.mkdir()
+        config = {"algo": "sa", "env": "Swimmer-v5", "seed": 0, "steps": 10, "hparams": {}}
+        if preset:
+            config["preset"] = preset
+        (run / "config.json").write_text(json.dumps(config))
+        (run / "progress.csv").write_text(",".join(PROGRESS_COLUMNS) + "\n")
+    assert [r.label for r in load_runs([tmp_path / "a", tmp_path / "b"])] == ["sa", "sa+author"]
+    labelled = load_runs([tmp_path / "a", tmp_path / "b"], ["preset"])
+    assert [r.label for r in labelled] == ["sa [preset=none]", "sa+author [preset=author]"]
