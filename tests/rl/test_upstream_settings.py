@@ -171,7 +171,7 @@ def test_a_preset_fills_what_the_run_does_not_set_and_is_recorded(tmp_path):
     assert hparams["time_limit"] == "terminal"
     assert hparams["query"] == "thesis"  # the run's own setting wins over the preset's
     # a resume keeps it; another preset is refused, naming both
-    with pytest.raises(Exception, match="preset = 'author'.*'upstream'"):
+    with pytest.raises(Exception, match=r"preset = 'author'.*'upstream'"):
         train(out=run, resume=True, preset="upstream", progress=False, echo=lambda _: None)
 
 
