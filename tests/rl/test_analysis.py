@@ -551,6 +551,81 @@ def test_upside_down_share_of_a_pinned_torso(trained, monkeypatch, angle, share)
     assert result["upside_down_steps"] == int(share * 1000)
 
 
+def _pin_pitch_for(monkeypatch, flipped_steps):
+    """The torso pitch π (upside down) for the first ``flipped_steps`` states of every episode
+    (the reset state is the first), upright after."""
+    from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+
+    def pin(env):
+        qpos = env.data.qpos.copy()
+        angle = np.pi if env.pinned_states < flipped_steps else 0.0
+        qpos[env.model.joint("rooty").qposadr[0]] = angle
+        env.set_state(qpos, env.data.qvel.copy())
+        env.pinned_states += 1
+
+    step, reset_model = HalfCheetahEnv.step, HalfCheetahEnv.reset_model
+
+    def pinned_step(self, action):
+        result = step(self, action)
+        pin(self)
+        return result
+
+    def pinned_reset(self):
+        reset_model(self)
+        self.pinned_states = 0
+        pin(self)
+        return self._get_obs()
+
+    monkeypatch.setattr(HalfCheetahEnv, "step", pinned_step)
+    monkeypatch.setattr(HalfCheetahEnv, "reset_model", pinned_reset)
+
+
+@pytest.mark.parametrize(
+    ("flipped", "flagged"), [(50, False), (99, False), (150, True), (300, True)]
+)
+def test_the_upside_down_flag_is_a_tenth_of_the_steps(trained, monkeypatch, flipped, flagged):
+    """Pins UPSIDE_DOWN_FLAG: a share of 0.15 or 0.30 is flagged, 0.05 is not (a threshold of
+    0.5, or 0.01, fails)."""
+    _pin_pitch_for(monkeypatch, flipped)
+    result = upside_down_share(trained["hc"], episodes=1)
+    assert result["upside_down_steps"] == flipped and result["share"] == flipped / 1000
+    assert result["upside_down"] is flagged
+
+
+def test_the_upside_down_check_acts_in_the_mode_asked(trained, monkeypatch):
+    from seqpgm.rl import training
+
+    seen = []
+    original = training._run_episodes
+
+    def spy(agent_file, episodes, deterministic, *args, **kwargs):
+        seen.append(deterministic)
+        return original(agent_file, episodes, deterministic, *args, **kwargs)
+
+    monkeypatch.setattr(training, "_run_episodes", spy)
+    final_returns([trained["hc"]], at=512, upside_down_episodes=1, upside_down_mode="mean_action")
+    final_returns([trained["hc"]], at=512, upside_down_episodes=1)
+    assert seen == ["mean_action", "sampled"]
+    with pytest.raises(InputError, match="mode must be one of"):
+        final_returns([trained["hc"]], at=512, upside_down_mode="argmax")
+
+
+def test_a_check_without_the_agent_at_the_step_says_so(trained, tmp_path):
+    import shutil
+
+    from seqpgm.rl.analysis._runs import load_runs
+    from seqpgm.rl.analysis.returns import agent_step_notes
+
+    bare = tmp_path / "hc"
+    shutil.copytree(trained["hc"], bare)
+    shutil.rmtree(bare / "checkpoints")  # only final.pt, at step 1024
+    for run, noted in ((trained["hc"], False), (bare, True)):
+        final = final_returns([run], at=512, upside_down_episodes=1)
+        notes = agent_step_notes(final, load_runs([run]))
+        assert bool(notes) is noted
+    assert "used its agent at step 1024, not at 512" in notes[0]
+
+
 def test_upside_down_share_picks_the_agent_at_the_step_and_is_seeded(trained):
     from seqpgm.rl.analysis.upside_down import agent_file_at
     from seqpgm.rl.training import evaluate
@@ -607,9 +682,14 @@ def test_mujoco_experiment_grid():
     ]
     assert all(env in gymnasium.registry for env in envs)
     algos = grid["grid"]["algos"]
-    assert algos == ["ppo", "sa", "oc", "ppoc", "ahp", "dac"]
-    assert all(algo in ALGORITHM_PATHS or algo in {"oc", "ppoc", "ahp", "dac"} for algo in algos)
+    assert algos == ["ppo", "sa", "sa+author", "oc", "ppoc", "ahp", "dac"]
+    assert all(algo.partition("+")[0] in ALGORITHM_PATHS for algo in algos)
     assert grid["grid"]["seeds"] == list(range(10)) and grid["grid"]["steps"] == 1_000_000
+    # the thesis form of SA on 1 env everywhere; the author's worker counts come with its preset
+    assert "num_envs" not in grid
+    from seqpgm.rl.presets import preset_settings
+
     four_workers = {"HalfCheetah-v5", "InvertedPendulum-v5", "Humanoid-v5"}  # REFERENCE.md
-    assert grid["num_envs"] == {env: 4 if env in four_workers else 1 for env in envs}
+    author = {env: preset_settings("author", "sa", env)[1] for env in envs}
+    assert author == {env: 4 if env in four_workers else 1 for env in envs}
     assert set(grid["num_envs_by_algo"]) <= set(algos) and grid["num_envs_by_algo"]["oc"] == 4

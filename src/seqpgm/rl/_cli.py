@@ -22,6 +22,8 @@ app = typer.Typer(
 # the --algo choices: the algorithm registry's names, without importing the algorithms
 Algo = StrEnum("Algo", {name: name for name in ALGORITHM_PATHS})  # type: ignore[misc]
 PresetName = StrEnum("PresetName", {name: name for name in PRESETS})  # type: ignore[misc]
+# rl eval --mode: seqpgm.rl.training.EVAL_MODES (named here, so that --help imports no torch)
+EvalMode = StrEnum("EvalMode", {name: name for name in ("sampled", "mean_action", "deterministic")})  # type: ignore[misc]
 
 
 @app.command("train")
@@ -126,17 +128,37 @@ def eval_command(
     run: Annotated[Path, typer.Option(help="A run directory written by `seqpgm rl train`.")],
     episodes: Annotated[int, typer.Option(help="Episodes to run.")] = 10,
     deterministic: Annotated[
-        bool, typer.Option(help="Mean actions and most likely skills instead of samples.")
+        bool,
+        typer.Option(
+            help="Mean actions and most likely skills instead of samples (--mode deterministic)."
+        ),
     ] = False,
+    mode: Annotated[
+        EvalMode | None,
+        typer.Option(
+            help="sampled (skills and actions as in training), mean_action (sampled skills, "
+            "mean actions) or deterministic (most likely skills, mean actions); default: "
+            "sampled, or deterministic with --deterministic."
+        ),
+    ] = None,
 ) -> None:
-    """Evaluate a trained agent on fresh episodes; prints mean ± std return."""
+    """Evaluate a trained agent on fresh episodes; prints mean ± std return and, for a
+    hierarchical agent, how long it keeps a skill."""
     from seqpgm.rl.training import evaluate
 
-    result = evaluate(run, episodes, deterministic)
+    result = evaluate(run, episodes, deterministic, mode=mode.value if mode else None)
     typer.echo(
-        f"return over {episodes} episodes: {result['mean']:.2f} ± {result['std']:.2f} "
-        f"(mean length {sum(result['lengths']) / len(result['lengths']):.1f})"
+        f"return over {episodes} episodes ({result['mode']}): {result['mean']:.2f} ± "
+        f"{result['std']:.2f} (mean length {sum(result['lengths']) / len(result['lengths']):.1f})"
     )
+    durations = result["skill_durations"]
+    if durations is not None:
+        use = ", ".join(f"{share:.2f}" for share in result["skill_use"])
+        typer.echo(
+            f"skills: kept {sum(durations) / len(durations):.1f} steps on average (median "
+            f"{sorted(durations)[len(durations) // 2]}, longest {max(durations)}); share of "
+            f"steps per skill {use}"
+        )
 
 
 class Band(StrEnum):
@@ -234,8 +256,19 @@ def table_command(
         ),
     ] = True,
     upside_down_episodes: Annotated[
-        int, typer.Option(help="Evaluation episodes of the upside-down check.")
-    ] = 3,
+        int,
+        typer.Option(
+            help="Evaluation episodes of the upside-down check (a run's share varies from "
+            "episode to episode: 3 are too few for a stable flag)."
+        ),
+    ] = 20,
+    upside_down_mode: Annotated[
+        EvalMode,
+        typer.Option(
+            help="How the agent acts in the upside-down check: sampled (as in the training "
+            "episodes the table averages), mean_action or deterministic."
+        ),
+    ] = EvalMode.sampled,
     label_by: LabelBy = None,
 ) -> None:
     """Tables 3.1/3.2: mean ± std (n) of the final return at --at (the mean of each run's last
@@ -243,6 +276,7 @@ def table_command(
     reached --at are listed below."""
     from seqpgm.rl.analysis import final_returns, results_table
     from seqpgm.rl.analysis._runs import group_notes, load_runs
+    from seqpgm.rl.analysis.returns import agent_step_notes
     from seqpgm.sweep.plan import sweep_run_dirs
 
     label_by = label_by or []
@@ -256,9 +290,10 @@ def table_command(
         upside_down=upside_down,
         upside_down_episodes=upside_down_episodes,
         label_by=label_by,
+        upside_down_mode=upside_down_mode.value,
     )
     text = results_table(final, fmt.value)
-    for note in group_notes(runs):
+    for note in [*group_notes(runs), *agent_step_notes(final, runs)]:
         typer.echo(f"seqpgm: {note}", err=True)
     if out is None:
         typer.echo(text, nl=False)

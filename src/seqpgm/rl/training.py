@@ -58,7 +58,15 @@ if TYPE_CHECKING:
     from seqpgm._util.interrupt import StopRequest
     from seqpgm.rl.algos.base import OnPolicyAlgorithm
 
-__all__ = ["DEFAULT_CHECKPOINT_EVERY", "RunLogger", "evaluate", "load_hparams", "train"]
+__all__ = [
+    "DEFAULT_CHECKPOINT_EVERY",
+    "EVAL_MODES",
+    "RunLogger",
+    "eval_mode",
+    "evaluate",
+    "load_hparams",
+    "train",
+]
 
 PROGRESS_COLUMNS = ["step", "task", "kind", "episode_return", "episode_length"]
 """The columns of every ``progress.csv``; each algorithm's update statistics follow them, one
@@ -624,36 +632,91 @@ def _atomic_torch_save(path: Path, data: dict[str, Any]) -> None:
     atomic_write(path, lambda tmp: torch.save(data, tmp))
 
 
+EVAL_MODES: dict[str, tuple[bool, bool]] = {
+    "sampled": (False, False),
+    "mean_action": (True, False),
+    "deterministic": (True, True),
+}
+"""How an evaluation acts, as (mean actions, most likely skills): "sampled" as in training;
+"mean_action": sampled skills (and option terminations) with mean actions; "deterministic":
+the most likely skills with mean actions. For a flat agent (PPO) the last two are the same.
+SA's skill policy may spread its probability over skills it switches between from step to
+step, which its decoder then relies on: its argmax can be far worse than its samples
+(docs/reproduction.md), so which mode a figure uses is always said."""
+
+
+def eval_mode(mode: str | bool) -> tuple[bool, bool]:
+    """(mean actions, most likely skills) of an :data:`EVAL_MODES` name; True is
+    "deterministic" and False "sampled" (the older ``deterministic`` flag)."""
+    if isinstance(mode, bool):
+        mode = "deterministic" if mode else "sampled"
+    if mode not in EVAL_MODES:
+        raise InputError(f"mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
+    return EVAL_MODES[mode]
+
+
 def evaluate(
     run: str | os.PathLike[str],
     episodes: int = 10,
     deterministic: bool = False,
     seed_offset: int = 10_000,
+    mode: str | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` fresh episodes with a run's agent (final.pt, else checkpoint.pt).
 
     The evaluation environment and the agent's sampling (``predict_generator``) are seeded
     with the training seed + ``seed_offset``, so an evaluation is a function of the run and
-    these arguments.
+    these arguments. ``mode`` (one of :data:`EVAL_MODES`) says how the agent acts; None is
+    "deterministic" where ``deterministic``, else "sampled".
 
     Returns
     -------
     dict
-        ``mean``, ``std``, ``returns`` and ``lengths``.
+        ``mean``, ``std``, ``returns``, ``lengths``, ``mode`` and, for a hierarchical agent,
+        ``skill_durations``: the lengths of its runs of one skill (consecutive steps with the
+        same skill or option, within an episode), and ``skill_use``: the share of steps of
+        each skill (None for a flat agent).
     """
     _check_episodes(episodes)
     directory = Path(run)
     if not directory.is_dir():
         raise InputError(f"--run {directory} is not a run directory")
+    name = mode if mode is not None else ("deterministic" if deterministic else "sampled")
+    eval_mode(name)
+    skills: list[NDArray[np.int64]] = []
     returns, lengths, _ = _run_episodes(
-        _latest_agent_file(directory), episodes, deterministic, seed_offset
+        _latest_agent_file(directory), episodes, name, seed_offset, on_state=skills.append
     )
+    durations, use = _skill_runs(skills, lengths)
     return {
         "mean": float(np.mean(returns)),
         "std": float(np.std(returns)),
         "returns": returns,
         "lengths": lengths,
+        "mode": name,
+        "skill_durations": durations,
+        "skill_use": use,
     }
+
+
+def _skill_runs(
+    states: list[Any], lengths: list[int]
+) -> tuple[list[int] | None, list[float] | None]:
+    """The lengths of the runs of one skill within each episode, and each skill's share of
+    the steps, from the per-step states ``predict`` returned (None for a flat agent)."""
+    if not states or states[0] is None:
+        return None, None
+    skills = np.concatenate([np.asarray(state).reshape(-1) for state in states])
+    durations: list[int] = []
+    start = 0
+    for length in lengths:
+        episode = skills[start : start + length]
+        start += length
+        change = np.flatnonzero(np.diff(episode)) + 1
+        edges = np.concatenate([[0], change, [episode.size]])
+        durations.extend(np.diff(edges).tolist())
+    counts = np.bincount(skills, minlength=int(skills.max()) + 1)
+    return durations, (counts / counts.sum()).tolist()
 
 
 def _check_episodes(episodes: int) -> None:
@@ -672,21 +735,25 @@ def _latest_agent_file(directory: Path) -> Path:
 def _run_episodes(
     agent_file: Path,
     episodes: int,
-    deterministic: bool,
+    deterministic: bool | str,
     seed_offset: int,
     before_step: Callable[[Any], None] | None = None,
+    on_state: Callable[[Any], None] | None = None,
 ) -> tuple[list[float], list[int], int]:
     """The evaluation loop of :func:`evaluate`, shared with the analysis tools.
 
     Loads the agent in ``agent_file``, seeds a fresh single (synchronous) env and the agent's
-    ``predict_generator`` with its seed + ``seed_offset``, and runs ``episodes`` episodes.
+    ``predict_generator`` with its seed + ``seed_offset``, and runs ``episodes`` episodes,
+    acting as ``deterministic`` says (a bool, or an :data:`EVAL_MODES` name).
     ``before_step(env)`` sees the vector env before every step (its state is the one the
-    agent acts on). Returns the episode returns, their lengths and the agent's step count.
+    agent acts on); ``on_state(state)`` every state ``predict`` returns (a hierarchical
+    agent's skills). Returns the episode returns, their lengths and the agent's step count.
     """
     from seqpgm.rl.algos.base import OnPolicyAlgorithm
     from seqpgm.rl.envs import make_env
 
     _check_episodes(episodes)
+    mean_actions, likely_skills = eval_mode(deterministic)
     agent = OnPolicyAlgorithm.load(agent_file)
     agent.predict_generator.manual_seed(agent.seed + seed_offset)
     env = make_env(agent.env_id, agent.seed + seed_offset, 1)
@@ -696,7 +763,11 @@ def _run_episodes(
         state = None
         total, length = 0.0, 0
         while len(returns) < episodes:
-            action, state = agent.predict(obs, state, deterministic=deterministic)
+            action, state = agent.predict(
+                obs, state, deterministic=mean_actions, deterministic_skills=likely_skills
+            )
+            if on_state is not None:
+                on_state(state)
             if before_step is not None:
                 before_step(env)
             obs, reward, terminated, truncated, _ = env.step(action)

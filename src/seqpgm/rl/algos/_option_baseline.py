@@ -171,17 +171,21 @@ class OptionBaseline(HierarchicalAlgorithm):
         return action, fields
 
     def _predict_options(
-        self, obs: torch.Tensor, previous: torch.Tensor, deterministic: bool
+        self,
+        obs: torch.Tensor,
+        previous: torch.Tensor,
+        deterministic: bool,
+        deterministic_skills: bool,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.net(obs)
         rows = torch.arange(obs.shape[0])
         at_start, index = self._previous(previous)
         beta = out.beta[rows, index]
-        if deterministic:  # the more likely outcome of the termination, then of the choice
+        if deterministic_skills:  # the more likely outcome of the termination, then the choice
             ends = at_start | (beta > 0.5)
         else:
             ends = at_start | (torch.rand(beta.shape, generator=self.predict_generator) < beta)
-        option = torch.where(ends, self._choose_for_predict(out, deterministic), previous)
+        option = torch.where(ends, self._choose_for_predict(out, deterministic_skills), previous)
         mean, std = out.mean[rows, option], out.std[option]
         action = mean if deterministic else self._normal_sample(mean, std)
         return option, action

@@ -622,6 +622,7 @@ class OnPolicyAlgorithm:
         state: Any = None,
         episode_start: NDArray[np.bool_] | None = None,
         deterministic: bool = False,
+        deterministic_skills: bool | None = None,
     ) -> tuple[NDArray[np.float64], Any]:
         """Actions for raw observations (normalised with the frozen training statistics).
 
@@ -636,6 +637,10 @@ class OnPolicyAlgorithm:
         deterministic : bool
             Take the mean action (and the most likely skill) instead of sampling. Samples come
             from ``predict_generator``, never from the training generator.
+        deterministic_skills : bool, optional
+            For a hierarchical agent, whether its skills (options and their terminations)
+            are the most likely ones; None: as ``deterministic``. ``deterministic=True,
+            deterministic_skills=False`` takes sampled skills with mean actions.
 
         Returns
         -------
@@ -659,6 +664,7 @@ class OnPolicyAlgorithm:
                 state,
                 episode_start,
                 deterministic,
+                deterministic if deterministic_skills is None else deterministic_skills,
             )
         space = self.envs.single_action_space
         shape = (batch.shape[0], *space.shape)
@@ -671,6 +677,7 @@ class OnPolicyAlgorithm:
         state: Any,
         episode_start: NDArray[np.bool_] | None,
         deterministic: bool,
+        deterministic_skills: bool,
     ) -> tuple[torch.Tensor, Any]:
         raise NotImplementedError  # pragma: no cover - abstract
 

@@ -120,9 +120,15 @@ class HierarchicalAlgorithm(OnPolicyAlgorithm):
         return self._num_options()
 
     def _predict_options(
-        self, obs: torch.Tensor, previous: torch.Tensor, deterministic: bool
+        self,
+        obs: torch.Tensor,
+        previous: torch.Tensor,
+        deterministic: bool,
+        deterministic_skills: bool,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Options (B,) and actions (B, action_dim) given the previous options (B,)."""
+        """Options (B,) and actions (B, action_dim) given the previous options (B,): the
+        most likely options where ``deterministic_skills``, mean actions where
+        ``deterministic``, else samples (options first)."""
         raise NotImplementedError  # pragma: no cover - abstract
 
     # -- the option state in the core's loop ----------------------------------------------------
@@ -159,9 +165,10 @@ class HierarchicalAlgorithm(OnPolicyAlgorithm):
         state: Any,
         episode_start: NDArray[np.bool_] | None,
         deterministic: bool,
+        deterministic_skills: bool,
     ) -> tuple[torch.Tensor, Any]:
         previous = self.options.for_predict(state, episode_start, obs.shape[0])
-        option, action = self._predict_options(obs, previous, deterministic)
+        option, action = self._predict_options(obs, previous, deterministic, deterministic_skills)
         return action, option.numpy()
 
     def _extra_state(self) -> dict[str, Any]:

@@ -83,6 +83,7 @@ class PPO(OnPolicyAlgorithm):
         state: Any,
         episode_start: NDArray[np.bool_] | None,
         deterministic: bool,
+        deterministic_skills: bool,
     ) -> tuple[torch.Tensor, Any]:
         mean, std = self.net.policy(obs)
         return (mean if deterministic else self._normal_sample(mean, std)), None

@@ -323,10 +323,14 @@ class SkillAction(HierarchicalAlgorithm):
         return loss, stats.detach()
 
     def _predict_options(
-        self, obs: torch.Tensor, previous: torch.Tensor, deterministic: bool
+        self,
+        obs: torch.Tensor,
+        previous: torch.Tensor,
+        deterministic: bool,
+        deterministic_skills: bool,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         logits = self.net.skill_logits_of(obs, previous)
-        skill = logits.argmax(-1) if deterministic else self._categorical_sample(logits)
+        skill = logits.argmax(-1) if deterministic_skills else self._categorical_sample(logits)
         mean, std = self.net.action_of(obs, skill)
         action = mean if deterministic else self._normal_sample(mean, std)
         return skill, action
