@@ -270,6 +270,15 @@ def table_command(
         ),
     ] = EvalMode.sampled,
     label_by: LabelBy = None,
+    steps_to: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Also a table of the steps at which each run's smoothed curve (20 episodes) "
+            "first reaches a return: RETURN, or [F*]LABEL (F times that row's mean final "
+            "return in each environment, e.g. 0.9*ppo), and ENV=RETURN for one environment; "
+            "repeatable."
+        ),
+    ] = None,
 ) -> None:
     """Tables 3.1/3.2: mean ± std (n) of the final return at --at (the mean of each run's last
     20 training episodes), algorithms × environments, best in bold; runs that have not
@@ -293,6 +302,12 @@ def table_command(
         upside_down_mode=upside_down_mode.value,
     )
     text = results_table(final, fmt.value)
+    if steps_to:
+        from seqpgm.rl.analysis.speed import steps_to_return, steps_to_table
+
+        speed = steps_to_return(run_dirs, steps_to, final=final, label_by=label_by)
+        speed_format = "csv" if fmt.value == "csv" else "markdown"
+        text += "\n" + steps_to_table(speed, speed_format)
     for note in [*group_notes(runs), *agent_step_notes(final, runs)]:
         typer.echo(f"seqpgm: {note}", err=True)
     if out is None:
