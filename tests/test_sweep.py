@@ -217,12 +217,26 @@ rollout_length = 64
 
 def test_the_experiments_read_unchanged(tmp_path):
     plan = plan_rl_sweep(ROOT / "experiments" / "mujoco.toml", tmp_path / "out")
-    assert len(plan.runs) == 10 * 6 * 10
+    assert len(plan.runs) == 10 * 7 * 10
     runs = {run.name: run for run in plan.runs}
-    assert runs["HalfCheetah-v5_sa_s9"].arguments["num_envs"] == 4
+    # the thesis form of SA on 1 env; the author's form with the author's worker counts
+    assert runs["HalfCheetah-v5_sa_s9"].arguments["num_envs"] == 1
+    assert runs["HalfCheetah-v5_sa+author_s9"].arguments["num_envs"] == 4
+    assert runs["Swimmer-v5_sa+author_s9"].arguments["num_envs"] == 1
+    assert runs["HalfCheetah-v5_sa+author_s9"].arguments["preset"] == "author"
     assert runs["HalfCheetah-v5_ppo_s9"].arguments["num_envs"] == 1
     assert runs["Swimmer-v5_oc_s0"].arguments["num_envs"] == 4
     assert {run.arguments["steps"] for run in plan.runs} == {1_000_000}
+
+    plan = plan_rl_sweep(ROOT / "experiments" / "table31.toml", tmp_path / "out")
+    runs = {run.name: run.arguments for run in plan.runs}
+    # 4 tasks: sa and ppo seeds 0-2, the presets and the option baselines seeds 0-1
+    assert len(runs) == 4 * (2 * 3 + 7 * 2)
+    assert runs["Reacher-v5_sa_s2"]["hparams"] == {} and "Reacher-v5_oc_s2" not in runs
+    assert runs["HumanoidStandup-v5_dac+upstream_s1"]["hparams"]["log_prob"] == (
+        "density_plus_1e-5"
+    )
+    assert runs["HalfCheetah-v5_sa+author_s0"]["num_envs"] == 4
 
     plan = plan_rl_sweep(ROOT / "experiments" / "dmc_transfer.toml", tmp_path / "out")
     assert len(plan.runs) == 6 * 6 * 10
@@ -248,6 +262,10 @@ GRID = '[grid]\nenvs = ["InvertedPendulum-v5"]\nalgos = ["ppo"]\nseeds = [0]\nst
         (GRID + "[hparams]\nepochs = 0\n", "epochs must be a positive integer"),
         (GRID + "[hparams.sa]\nnum_skills = 2\n", "unknown entry of the grid 'sa'"),
         (GRID + '[num_envs]\n"Hopper-v5" = 2\n', "unknown grid name 'Hopper-v5'"),
+        (GRID.replace('["ppo"]', '["ppo+upstrem"]'), "unknown preset 'upstrem'"),
+        (GRID.replace('["ppo"]', '["ppo+author"]'), "preset 'author' is for sa, not 'ppo'"),
+        (GRID + "[seeds_by_algo]\nsa = [0]\n", "unknown grid name 'sa'"),
+        (GRID + "[seeds_by_algo]\nppo = [-1]\n", "seeds_by_algo.'ppo' must be"),
         ("[grid\n", "not valid TOML"),
         (GRID.replace('"InvertedPendulum-v5"', '"dmc:a/b", "dmc-a/b"'), "same run directory"),
     ],
