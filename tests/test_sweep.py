@@ -427,3 +427,17 @@ def test_a_bad_ray_address_is_refused_before_connecting(tmp_path):
     config = _write(tmp_path / "grid.toml", GRID)
     with pytest.raises(InputError, match="is not a Ray cluster address; give ray://HOST:10001"):
         run_sweep(config, tmp_path / "out", plan_rl_sweep, backend="ray", address="http://head")
+
+
+def test_a_directory_of_runs_stands_for_its_runs(tmp_path):
+    from seqpgm.sweep.plan import sweep_run_dirs
+
+    for name in ("b_run", "a_run"):
+        (tmp_path / "evidence" / name).mkdir(parents=True)
+        (tmp_path / "evidence" / name / "config.json").write_text("{}")
+    (tmp_path / "evidence" / "notes").mkdir()  # not a run: left out
+    (tmp_path / "empty").mkdir()
+    evidence = tmp_path / "evidence"
+    assert sweep_run_dirs([evidence]) == [evidence / "a_run", evidence / "b_run"]
+    assert sweep_run_dirs([evidence / "a_run"]) == [evidence / "a_run"]  # a run is itself
+    assert sweep_run_dirs([tmp_path / "empty"]) == [tmp_path / "empty"]  # refused later, named

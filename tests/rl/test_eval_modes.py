@@ -63,3 +63,45 @@ def test_skill_runs_are_counted_within_episodes():
     assert durations == [2, 2, 1, 1]  # a skill kept across an episode's end is two runs
     assert use == [0.5, 0.5]
     assert _skill_runs([None, None], [2]) == (None, None)  # a flat agent has no skills
+
+
+@pytest.fixture(scope="module")
+def small_runs(tmp_path_factory):
+    from seqpgm.rl.training import train
+
+    root = tmp_path_factory.mktemp("modes")
+    hparams = {"rollout_length": 64, "epochs": 1, "minibatch_size": 64}
+    for algo in ("sa", "ppo"):
+        train(algo, "Pendulum-v1", 128, 0, root / algo, hparams=hparams, progress=False,
+              echo=lambda _: None)  # fmt: skip
+    return root
+
+
+def test_every_mode_of_every_run_with_its_skill_runs(small_runs):
+    from seqpgm.rl.analysis.modes import evaluation_modes, modes_table
+    from seqpgm.rl.training import evaluate
+
+    frame = evaluation_modes([small_runs / "sa", small_runs / "ppo"], episodes=2)
+    assert frame["mode"].tolist() == ["sampled", "mean_action", "deterministic"] * 2
+    sa = frame[frame["label"] == "sa"].set_index("mode")
+    for mode in ("sampled", "mean_action", "deterministic"):  # each is evaluate's
+        assert sa.loc[mode, "mean"] == evaluate(small_runs / "sa", 2, mode=mode)["mean"]
+    assert (sa["skill_run_mean"] >= 1).all() and (sa["skills_used"] >= 1).all()
+    ppo = frame[frame["label"] == "ppo"]
+    assert ppo["skill_run_mean"].isna().all() and (ppo["skills_used"] == 0).all()
+    table = modes_table(frame)
+    assert table.count("\n") == 4 and "skill kept" in table.splitlines()[2]
+
+
+def test_rl_modes_command(small_runs, tmp_path):
+    from typer.testing import CliRunner
+
+    from seqpgm.cli import app
+
+    out = tmp_path / "modes.csv"
+    result = CliRunner().invoke(
+        app, ["rl", "modes", str(small_runs), "--episodes", "1", "--csv", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    assert "| run | sampled | mean_action | deterministic |" in result.output
+    assert len(__import__("pandas").read_csv(out)) == 6  # 2 runs × 3 modes

@@ -161,6 +161,30 @@ def eval_command(
         )
 
 
+@app.command("modes")
+def modes_command(
+    run_dirs: Annotated[
+        list[Path],
+        typer.Argument(help="Run directories (or a sweep's --out).", show_default=False),
+    ],
+    episodes: Annotated[int, typer.Option(help="Episodes per run and mode.")] = 10,
+    seed_offset: Annotated[int, typer.Option(help="Added to each run's seed.")] = 10_000,
+    csv: Annotated[Path | None, typer.Option(help="Also write the rows as CSV.")] = None,
+) -> None:
+    """Evaluate each run's agent sampled, with mean actions and sampled skills, and
+    deterministic (most likely skills, mean actions), with how long it keeps a skill in each:
+    SA's argmax skill can be far worse than its samples."""
+    from seqpgm.rl.analysis.modes import evaluation_modes, modes_table
+    from seqpgm.sweep.plan import sweep_run_dirs
+
+    if csv is not None:
+        _check_output_file(csv, "--csv")
+    frame = evaluation_modes(sweep_run_dirs(run_dirs), episodes, seed_offset)
+    typer.echo(modes_table(frame), nl=False)
+    if csv is not None:
+        frame.to_csv(csv, index=False)
+
+
 class Band(StrEnum):
     """What a learning curve's band spans."""
 

@@ -158,7 +158,9 @@ def run_config(run_dir: Path) -> Path | None:
 
 def sweep_run_dirs(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
     """``paths`` with each sweep directory (one holding ``.sweep/`` and no run of its own)
-    replaced by its run directories, in name order; other paths are kept as they are.
+    replaced by its run directories, in name order, and likewise each directory of runs (no
+    run of its own, run directories in it: ``evidence/table31``, a sweep's runs copied);
+    other paths are kept as they are.
 
     So ``seqpgm market table runs/t52`` reads what ``seqpgm market table runs/t52/*`` does, and
     ``seqpgm rl table runs/mujoco`` what ``… runs/mujoco/*`` does.
@@ -167,6 +169,12 @@ def sweep_run_dirs(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
     for path in map(Path, paths):
         if (path / SWEEP_DIR).is_dir() and not (path / "config.json").exists():
             expanded += sorted(p for p in path.iterdir() if p.is_dir() and p.name != SWEEP_DIR)
+        elif (
+            path.is_dir()
+            and not (path / "config.json").exists()
+            and (runs := sorted(p for p in path.iterdir() if (p / "config.json").is_file()))
+        ):
+            expanded += runs
         else:
             expanded.append(path)
     return expanded
