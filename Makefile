@@ -40,6 +40,8 @@ bench: install
 # Prints the kill rate per file; docs/testing.md says how to read it.
 MUTANTS := 'seqpgm.rl.losses.*' 'seqpgm.rl.normalize.*' \
 	'seqpgm.rl.algos.base.xǁOnPolicyAlgorithmǁ_collect__mutmut_*' \
+	'seqpgm.rl.algos.base.xǁOnPolicyAlgorithmǁ_critic_targets__mutmut_*' \
+	'seqpgm.rl.algos.base.x_check_choice__mutmut_*' 'seqpgm.rl.presets.*' \
 	'seqpgm.rl.algos.sa.x_skill_action_advantages__mutmut_*' \
 	'seqpgm.rl.algos.sa.xǁSkillActionǁ_complete_rollout__mutmut_*' 'seqpgm.rl.algos.options.*' \
 	'seqpgm.rl.option_losses.*' 'seqpgm.rl.algos._option_baseline.*' 'seqpgm.rl.algos.oc.*' \
