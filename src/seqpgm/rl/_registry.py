@@ -18,6 +18,7 @@ ALGORITHM_PATHS: dict[str, str] = {
     "ppoc": "seqpgm.rl.algos.ppoc:PPOC",
     "ahp": "seqpgm.rl.algos.ahp:AHP",
     "dac": "seqpgm.rl.algos.dac:DAC",
+    "sac": "seqpgm.rl.algos.sac:SAC",
 }
 """Every algorithm of :mod:`seqpgm.rl` by its ``--algo`` name."""
 
