@@ -19,6 +19,7 @@ ALGORITHM_PATHS: dict[str, str] = {
     "ahp": "seqpgm.rl.algos.ahp:AHP",
     "dac": "seqpgm.rl.algos.dac:DAC",
     "sac": "seqpgm.rl.algos.sac:SAC",
+    "sa-sac": "seqpgm.rl.algos.sa_sac:SkillActionSAC",
 }
 """Every algorithm of :mod:`seqpgm.rl` by its ``--algo`` name."""
 

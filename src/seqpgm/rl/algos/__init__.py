@@ -11,6 +11,7 @@ from seqpgm.rl.algos.options import HierarchicalAlgorithm, OptionState
 from seqpgm.rl.algos.ppo import PPO
 from seqpgm.rl.algos.ppoc import PPOC, PPOCConfig
 from seqpgm.rl.algos.sa import SkillAction, SkillActionConfig
+from seqpgm.rl.algos.sa_sac import SkillActionSAC, SkillActionSACConfig
 from seqpgm.rl.algos.sac import SAC
 from seqpgm.rl.algos.wsa import WideSkillAction, WideSkillActionConfig
 
@@ -38,6 +39,8 @@ __all__ = [
     "PPOCConfig",
     "SkillAction",
     "SkillActionConfig",
+    "SkillActionSAC",
+    "SkillActionSACConfig",
     "WideSkillAction",
     "WideSkillActionConfig",
 ]
