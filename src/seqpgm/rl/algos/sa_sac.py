@@ -206,20 +206,44 @@ class SkillActionSAC(OffPolicyAlgorithm):
         return skill_log_probs, action_log_prob, action_values, value
 
     def _loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        c = self.config
-        obs, skill = batch["obs"], batch["skill"]
-        size, m = obs.shape[0], c.num_skills
         # the decoder's noise at s' (target) first, then at s (policies): one draw per skill
-        noise = torch.randn((2, size, m, self.action_dim), generator=self.generator)
+        shape = (2, batch["obs"].shape[0], self.config.num_skills, self.action_dim)
+        terms = self.losses(batch, torch.randn(shape, generator=self.generator))
+        stats = torch.stack([terms[name] for name in STAT_NAMES])
+        return terms["critic_loss"] + terms["policy_loss"] + terms["alpha_loss"], stats.detach()
+
+    def losses(
+        self, batch: dict[str, torch.Tensor], noise: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """Every term of one gradient step (docs/off-policy-sa.md), at the current parameters.
+
+        Parameters
+        ----------
+        batch : dict of str to Tensor
+            Replay fields, each (B, …): obs, prev_skill (o_{t−1}), skill (o_t), action,
+            reward, next_obs, bootstrap.
+        noise : Tensor, shape (2, B, M, A)
+            Standard normals of the decoder's draw for every skill at s' (row 0, the target)
+            and at s (row 1, the policy loss).
+
+        Returns
+        -------
+        dict of str to Tensor
+            ``target`` (B,) (eq. S.3), ``critic_loss`` (S.4), ``policy_loss`` (S.7),
+            ``alpha_loss`` (S.8; their sum is what a step descends) and the other
+            :data:`STAT_NAMES`.
+        """
+        obs, skill = batch["obs"], batch["skill"]
         with torch.no_grad():  # eq. S.3: the next augmented state is (s', o_t)
             next_value = self._soft_values(batch["next_obs"], skill, noise[0], target=True)[3]
-            target = soft_q_target(batch["reward"], batch["bootstrap"], next_value, c.gamma)
+            target = soft_q_target(
+                batch["reward"], batch["bootstrap"], next_value, self.config.gamma
+            )
         q = self.net.critic(torch.cat([obs, self.net.contexts[skill], batch["action"]], -1))
-        critic_loss = twin_critic_loss(q, target)  # eq. S.4
         skill_log_probs, action_log_prob, _, value = self._soft_values(
             obs, batch["prev_skill"], noise[1], target=False
         )
-        policy_loss = -value.mean()  # eq. S.7
+        # the temperatures' entropies, exact over the skills the current π_O picks
         probs = skill_log_probs.detach().exp()
         expected_action_log_prob = (probs * action_log_prob.detach()).sum(-1)
         expected_skill_log_prob = (probs * skill_log_probs.detach()).sum(-1)
@@ -228,19 +252,17 @@ class SkillActionSAC(OffPolicyAlgorithm):
             log_alpha[0], expected_action_log_prob, self.target_entropy
         ) + temperature_loss(log_alpha[1], expected_skill_log_prob, self.skill_target_entropy)
         alphas = log_alpha.detach().exp()
-        stats = torch.stack(
-            [
-                critic_loss,
-                policy_loss,
-                alpha_loss,
-                alphas[0],
-                alphas[1],
-                -expected_action_log_prob.mean(),
-                -expected_skill_log_prob.mean(),
-                q.mean(),
-            ]
-        )
-        return critic_loss + policy_loss + alpha_loss, stats.detach()
+        return {
+            "target": target,
+            "critic_loss": twin_critic_loss(q, target),
+            "policy_loss": -value.mean(),
+            "alpha_loss": alpha_loss,
+            "alpha": alphas[0],
+            "skill_alpha": alphas[1],
+            "entropy": -expected_action_log_prob.mean(),
+            "skill_entropy": -expected_skill_log_prob.mean(),
+            "q_mean": q.detach().mean(),
+        }
 
     def _predict(
         self, obs: torch.Tensor, state: Any, episode_start: NDArray[np.bool_] | None, det: bool

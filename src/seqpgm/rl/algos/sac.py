@@ -69,29 +69,57 @@ class SAC(OffPolicyAlgorithm):
         return action.numpy(), {}
 
     def _loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        c = self.config
-        obs, next_obs = batch["obs"], batch["next_obs"]
-        size = obs.shape[0]
         # the noise of a' (at s') first, then of ã (at s)
-        noise = torch.randn((2, size, self.action_dim), generator=self.generator)
+        size = batch["obs"].shape[0]
+        terms = self.losses(
+            batch, torch.randn((2, size, self.action_dim), generator=self.generator)
+        )
+        stats = torch.stack([terms[name] for name in STAT_NAMES])
+        return terms["critic_loss"] + terms["actor_loss"] + terms["alpha_loss"], stats.detach()
+
+    def losses(
+        self, batch: dict[str, torch.Tensor], noise: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """Every term of one gradient step (module docstring), at the current parameters.
+
+        Parameters
+        ----------
+        batch : dict of str to Tensor
+            Replay fields, each (B, …).
+        noise : Tensor, shape (2, B, A)
+            Standard normals of a' at s' (row 0) and of ã at s (row 1).
+
+        Returns
+        -------
+        dict of str to Tensor
+            ``target`` (B,), the losses (scalars; their sum is what a step descends) and the
+            other :data:`STAT_NAMES`.
+        """
+        obs, next_obs = batch["obs"], batch["next_obs"]
         log_alpha = self.net.log_alpha
         alpha = log_alpha.detach().exp()
         with torch.no_grad():  # eq. S.3 with one skill
             next_action, next_log_prob = squashed_gaussian(*self.net.actor(next_obs), noise[0])
             next_q = self.target.critic(torch.cat([next_obs, next_action], -1)).min(0).values
             target = soft_q_target(
-                batch["reward"], batch["bootstrap"], next_q - alpha * next_log_prob, c.gamma
+                batch["reward"],
+                batch["bootstrap"],
+                next_q - alpha * next_log_prob,
+                self.config.gamma,
             )
         q = self.net.critic(torch.cat([obs, batch["action"]], -1))
-        critic_loss = twin_critic_loss(q, target)
         new_action, new_log_prob = squashed_gaussian(*self.net.actor(obs), noise[1])
+        # the critics as constants: the actor's loss moves the actor only
         q_new = self.net.critic(torch.cat([obs, new_action], -1), detach_parameters=True)
-        actor_loss = (alpha * new_log_prob - q_new.min(0).values).mean()
-        alpha_loss = temperature_loss(log_alpha, new_log_prob, self.target_entropy)
-        stats = torch.stack(
-            [critic_loss, actor_loss, alpha_loss, alpha, -new_log_prob.mean(), q.mean()]
-        )
-        return critic_loss + actor_loss + alpha_loss, stats.detach()
+        return {
+            "target": target,
+            "critic_loss": twin_critic_loss(q, target),
+            "actor_loss": (alpha * new_log_prob - q_new.min(0).values).mean(),
+            "alpha_loss": temperature_loss(log_alpha, new_log_prob, self.target_entropy),
+            "alpha": alpha,
+            "entropy": -new_log_prob.detach().mean(),
+            "q_mean": q.detach().mean(),
+        }
 
     def _predict(
         self, obs: torch.Tensor, state: Any, episode_start: NDArray[np.bool_] | None, det: bool
