@@ -167,7 +167,8 @@ class SkillActionSAC(OffPolicyAlgorithm):
         chosen = skill.numpy()
         if self._logger is not None:
             self._skill_log.append((self._episodes_done.copy(), self.options.steps.copy(), chosen))
-        self.options.advance(chosen)
+        # a copy: an episode start resets the option state's array in place
+        self.options.advance(chosen.copy())
         return action.numpy(), {"prev_skill": previous, "skill": chosen}
 
     def _after_iteration(self, logger: RolloutLogger | None) -> None:
