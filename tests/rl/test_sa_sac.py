@@ -262,3 +262,13 @@ def test_bad_configs_are_refused_naming_the_field(field, value):
 def test_heads_must_divide_the_embedding():
     with pytest.raises(ConfigError, match="num_heads"):
         SkillActionSACConfig.from_dict({"embed_dim": 5, "num_heads": 2})
+
+
+@pytest.mark.slow
+def test_sa_sac_learns_pendulum():
+    """As SAC (tests/rl/test_sac.py): the last 5 of 25 episodes (5000 steps) average above
+    −400 (seed 0 measured −120 to −255 from step 4200 on)."""
+    agent = SkillActionSAC("Pendulum-v1", seed=0, buffer_size=10_000)
+    agent.learn(5000)
+    assert np.mean(agent.recent_returns[-5:]) > -400
+    agent.close()
