@@ -240,7 +240,7 @@ GRID = '[grid]\nenvs = ["InvertedPendulum-v5"]\nalgos = ["ppo"]\nseeds = [0]\nst
         ('[grid]\nenvs = ["InvertedPendulum-v5"]\nalgos = ["ppo"]\nsteps = 100\n', "needs seeds"),
         (GRID + "step = 3\n", r"unknown key 'step' \(did you mean 'steps'\?\)"),
         (GRID + "[hparam]\n", r"unknown table 'hparam' \(did you mean 'hparams'\?\)"),
-        (GRID.replace('["ppo"]', '["ppo", "sac"]'), "unknown algorithm 'sac'"),
+        (GRID.replace('["ppo"]', '["ppo", "td3"]'), "unknown algorithm 'td3'"),
         (GRID.replace("InvertedPendulum-v5", "InvertedPendulum-v9"), "did you mean"),
         (GRID.replace("[0]", "[0, 0]"), "more than once"),
         (GRID.replace("= 100", "= 0"), r"grid.steps must be an integer ≥ 1"),
