@@ -18,6 +18,8 @@ ALGORITHM_PATHS: dict[str, str] = {
     "ppoc": "seqpgm.rl.algos.ppoc:PPOC",
     "ahp": "seqpgm.rl.algos.ahp:AHP",
     "dac": "seqpgm.rl.algos.dac:DAC",
+    "sac": "seqpgm.rl.algos.sac:SAC",
+    "sa-sac": "seqpgm.rl.algos.sa_sac:SkillActionSAC",
 }
 """Every algorithm of :mod:`seqpgm.rl` by its ``--algo`` name."""
 
