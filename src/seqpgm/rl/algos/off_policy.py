@@ -405,9 +405,15 @@ class OffPolicyAlgorithm:
         raise NotImplementedError  # pragma: no cover - abstract
 
     def _predict(
-        self, obs: torch.Tensor, state: Any, episode_start: NDArray[np.bool_] | None, det: bool
+        self,
+        obs: torch.Tensor,
+        state: Any,
+        episode_start: NDArray[np.bool_] | None,
+        det: bool,
+        det_skills: bool,
     ) -> tuple[torch.Tensor, Any]:
-        """Actions in [−1, 1]ᴬ (B, A) and the state to pass back, from ``predict_generator``."""
+        """Actions in [−1, 1]ᴬ (B, A) and the state to pass back, from ``predict_generator``:
+        mean actions where ``det``, the most likely skills where ``det_skills``."""
         raise NotImplementedError  # pragma: no cover - abstract
 
     def _on_episode_start(self, env_index: NDArray[np.int64]) -> None:
@@ -605,6 +611,7 @@ class OffPolicyAlgorithm:
         state: Any = None,
         episode_start: NDArray[np.bool_] | None = None,
         deterministic: bool = False,
+        deterministic_skills: bool | None = None,
     ) -> tuple[NDArray[np.float64], Any]:
         """Actions for raw observations, as :meth:`OnPolicyAlgorithm.predict
         <seqpgm.rl.algos.base.OnPolicyAlgorithm.predict>`.
@@ -617,6 +624,8 @@ class OffPolicyAlgorithm:
         deterministic : bool
             tanh of the Gaussian's mean (and the most likely skill) instead of a draw from
             ``predict_generator``.
+        deterministic_skills : bool, optional
+            For SA-SAC, whether the skill is the most likely one; None: as ``deterministic``.
 
         Returns
         -------
@@ -634,8 +643,9 @@ class OffPolicyAlgorithm:
             )
         batch = array.reshape(1 if single else array.shape[0], -1).astype(np.float32)
         with torch.no_grad():
+            likely_skills = deterministic if deterministic_skills is None else deterministic_skills
             action, state = self._predict(
-                torch.from_numpy(batch), state, episode_start, deterministic
+                torch.from_numpy(batch), state, episode_start, deterministic, likely_skills
             )
         space = self.envs.single_action_space
         scaled = self._action_low + (action.numpy().astype(np.float64) + 1.0) * self._action_scale

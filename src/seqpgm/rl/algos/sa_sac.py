@@ -266,11 +266,16 @@ class SkillActionSAC(OffPolicyAlgorithm):
         }
 
     def _predict(
-        self, obs: torch.Tensor, state: Any, episode_start: NDArray[np.bool_] | None, det: bool
+        self,
+        obs: torch.Tensor,
+        state: Any,
+        episode_start: NDArray[np.bool_] | None,
+        det: bool,
+        det_skills: bool,
     ) -> tuple[torch.Tensor, Any]:
         previous = self.options.for_predict(state, episode_start, obs.shape[0])
         logits = self.net.skill_logits_of(obs, previous)
-        if det:
+        if det_skills:
             skill = logits.argmax(-1)
         else:
             skill = torch.multinomial(

@@ -122,7 +122,12 @@ class SAC(OffPolicyAlgorithm):
         }
 
     def _predict(
-        self, obs: torch.Tensor, state: Any, episode_start: NDArray[np.bool_] | None, det: bool
+        self,
+        obs: torch.Tensor,
+        state: Any,
+        episode_start: NDArray[np.bool_] | None,
+        det: bool,
+        det_skills: bool,
     ) -> tuple[torch.Tensor, Any]:
         mean, log_std = self.net.actor(obs)
         if det:
