@@ -699,7 +699,7 @@ def test_option_critic_chooses_per_env():
     agent.close()
 
 
-def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
+def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step(monkeypatch):
     agent = _agent(OptionCritic, rollout_length=4, iteration_rollouts=3)
     calls = []
 
@@ -709,9 +709,13 @@ def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
 
     agent._update_once = fake_update  # instant: the iterations' time is the rollouts'
     collect = agent._collect
+    # a clock that only a rollout moves (one second each): the timings are exact, whatever
+    # else the machine is doing
+    clock = [0.0]
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
 
     def slow_collect(length, logger):
-        time.sleep(0.01)  # each rollout clearly longer than the rest of its iteration
+        clock[0] += 1.0
         return collect(length, logger)
 
     agent._collect = slow_collect
@@ -723,11 +727,9 @@ def test_option_critic_iterations_average_their_rollouts_and_end_on_the_step():
     assert [s["gradient_steps"] for s in stats] == [3, 2]
     assert stats[0]["policy_loss"] == 2.0 and stats[0]["entropy"] == 8.0  # mean of 1, 2, 3
     assert stats[1]["termination_loss"] == 9.0  # 2 × mean of 4, 5
-    for s in stats:
-        spent = s["rollout_seconds"] + s["update_seconds"]
-        assert spent == pytest.approx(s["rollout_steps"] / s["steps_per_second"])
-        assert s["rollout_seconds"] > 0.8 * spent  # every rollout's time counted
-        assert s["rollout_seconds"] >= 0.01 * s["gradient_steps"]
+    for s in stats:  # every rollout's time counted, and only theirs
+        assert s["rollout_seconds"] == s["gradient_steps"] and s["update_seconds"] == 0.0
+        assert s["steps_per_second"] == s["rollout_steps"] / s["rollout_seconds"]
 
 
 def test_option_critic_logs_every_step_of_its_short_rollouts():
