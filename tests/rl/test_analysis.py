@@ -551,14 +551,18 @@ def test_upside_down_share_of_a_pinned_torso(trained, monkeypatch, angle, share)
     assert result["upside_down_steps"] == int(share * 1000)
 
 
-def _pin_pitch_for(monkeypatch, flipped_steps):
+def _pin_pitch_for(monkeypatch, flipped_steps, odd_episodes_only=False):
     """The torso pitch π (upside down) for the first ``flipped_steps`` states of every episode
-    (the reset state is the first), upright after."""
+    (the reset state is the first), upright after; with ``odd_episodes_only``, episodes 2,
+    4, … stay upright throughout."""
     from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
+
+    episodes = [0]
 
     def pin(env):
         qpos = env.data.qpos.copy()
-        angle = np.pi if env.pinned_states < flipped_steps else 0.0
+        skip = odd_episodes_only and episodes[0] % 2 == 0
+        angle = np.pi if env.pinned_states < flipped_steps and not skip else 0.0
         qpos[env.model.joint("rooty").qposadr[0]] = angle
         env.set_state(qpos, env.data.qvel.copy())
         env.pinned_states += 1
@@ -573,6 +577,7 @@ def _pin_pitch_for(monkeypatch, flipped_steps):
     def pinned_reset(self):
         reset_model(self)
         self.pinned_states = 0
+        episodes[0] += 1
         pin(self)
         return self._get_obs()
 
@@ -590,6 +595,27 @@ def test_the_upside_down_flag_is_a_tenth_of_the_steps(trained, monkeypatch, flip
     result = upside_down_share(trained["hc"], episodes=1)
     assert result["upside_down_steps"] == flipped and result["share"] == flipped / 1000
     assert result["upside_down"] is flagged
+
+
+def test_a_flag_that_moves_with_the_episodes_is_borderline(trained, monkeypatch):
+    _pin_pitch_for(monkeypatch, 1000, odd_episodes_only=True)  # episode 1 flipped, 2 not
+    result = upside_down_share(trained["hc"], episodes=2)
+    assert result["episode_shares"] == [1.0, 0.0] and result["share"] == 0.5
+    assert result["share_se"] == pytest.approx(0.5) and result["borderline"] is True
+    monkeypatch.undo()
+    _pin_pitch_for(monkeypatch, 150)  # every episode alike: a clear flag
+    steady = upside_down_share(trained["hc"], episodes=2)
+    assert steady["share_se"] == 0.0 and steady["borderline"] is False
+    assert steady["upside_down"] is True
+    final = final_returns([trained["hc"]], at=512, upside_down_episodes=2)
+    assert final["upside_down_borderline"].tolist() == [False]
+
+
+def test_the_table_notes_a_borderline_flag(trained, monkeypatch):
+    _pin_pitch_for(monkeypatch, 1000, odd_episodes_only=True)
+    final = final_returns([trained["hc"]], at=512, upside_down_episodes=2)
+    text = results_table(final)
+    assert "borderline upside-down check: " in text and "(50% ± 50% over the episodes" in text
 
 
 def test_the_upside_down_check_acts_in_the_mode_asked(trained, monkeypatch):

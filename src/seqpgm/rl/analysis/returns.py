@@ -60,6 +60,7 @@ def final_returns(
         flagged False, with the mean of what it has), ``final_return`` (NaN when no episode
         finished by ``at``), ``episodes`` (how many episodes that mean is over), and
         ``upside_down_share``, ``upside_down`` (share > ``UPSIDE_DOWN_FLAG``, 0.1),
+        ``upside_down_se`` and ``upside_down_borderline`` (see :func:`upside_down_share`),
         ``upside_down_checkpoint``,
         ``upside_down_step`` (the agent file used and its step): NaN / NA / "" / -1 where
         the check did not run.
@@ -84,6 +85,7 @@ def final_returns(
     ]
     table = pd.DataFrame(rows)
     table["upside_down"] = table["upside_down"].astype("boolean")
+    table["upside_down_borderline"] = table["upside_down_borderline"].astype("boolean")
     return table
 
 
@@ -106,6 +108,8 @@ def _final_row(
         "final_return": float(finished["episode_return"].mean()) if len(finished) else np.nan,
         "episodes": len(finished),
         "upside_down_share": np.nan,
+        "upside_down_se": np.nan,
+        "upside_down_borderline": pd.NA,
         "upside_down": pd.NA,
         "upside_down_checkpoint": "",
         "upside_down_step": -1,
@@ -114,6 +118,8 @@ def _final_row(
         check = upside_down_share(run.path, at=at, episodes=episodes, deterministic=mode)
         row.update(
             upside_down_share=check["share"],
+            upside_down_se=check["share_se"],
+            upside_down_borderline=check["borderline"],
             upside_down=check["upside_down"],
             upside_down_checkpoint=check["checkpoint"],
             upside_down_step=check["checkpoint_step"],

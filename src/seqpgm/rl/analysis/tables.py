@@ -168,6 +168,18 @@ def _notes(final: pd.DataFrame) -> list[str]:
                 final["run"][flagged], final["upside_down_share"][flagged], strict=True
             )
         ]
+    if "upside_down_borderline" in final:
+        borderline = final["upside_down_borderline"].fillna(False).astype(bool)
+        notes += [
+            f"borderline upside-down check: {run} ({share:.0%} ± {se:.0%} over the "
+            f"episodes; the {UPSIDE_DOWN_FLAG:.0%} threshold is within two standard errors)"
+            for run, share, se in zip(
+                final["run"][borderline],
+                final["upside_down_share"][borderline],
+                final["upside_down_se"][borderline],
+                strict=True,
+            )
+        ]
     return notes
 
 

@@ -68,7 +68,10 @@ def upside_down_share(
     Returns
     -------
     dict
-        ``share`` (in [0, 1]), ``upside_down`` (share > :data:`UPSIDE_DOWN_FLAG`), ``steps``
+        ``share`` (in [0, 1]), ``upside_down`` (share > :data:`UPSIDE_DOWN_FLAG`),
+        ``share_se`` (its standard error over the episodes), ``borderline`` (the flag is
+        within two standard errors of the threshold: more episodes, or another seed offset,
+        may turn it), ``episode_shares`` (each episode's share), ``steps``
         (evaluation steps), ``upside_down_steps``, ``returns`` (per episode), ``checkpoint``
         (the file used) and ``checkpoint_step`` (the agent's training step in it).
 
@@ -99,12 +102,23 @@ def upside_down_share(
         task = env.envs[0].unwrapped  # a single synchronous env (the evaluation loop's)
         angles.append(float(task.data.qpos[_pitch_index(task.model, env_id)]))
 
-    returns, _, step = _run_episodes(agent_file, episodes, deterministic, seed_offset, record_pitch)
+    returns, lengths, step = _run_episodes(
+        agent_file, episodes, deterministic, seed_offset, record_pitch
+    )
     flipped = np.cos(np.asarray(angles)) < 0
     share = float(flipped.mean())
+    per_episode = np.array(
+        [part.mean() for part in np.split(flipped, np.cumsum(lengths)[:-1]) if part.size]
+    )
+    # the share's standard error over episodes: a policy that flips in some episodes and not
+    # in others gives a share that moves with the episodes drawn
+    se = float(per_episode.std(ddof=1) / np.sqrt(per_episode.size)) if per_episode.size > 1 else 0.0
     return {
         "share": share,
         "upside_down": share > UPSIDE_DOWN_FLAG,
+        "share_se": se,
+        "borderline": abs(share - UPSIDE_DOWN_FLAG) < 2 * se,
+        "episode_shares": per_episode.tolist(),
         "steps": int(flipped.size),
         "upside_down_steps": int(flipped.sum()),
         "returns": returns,
