@@ -1,8 +1,10 @@
 import json
+import re
 import subprocess
 import sys
 
 import pytest
+import typer
 from typer.testing import CliRunner
 
 import seqpgm
@@ -177,3 +179,46 @@ def test_the_installed_distribution_has_the_entry_point_and_version():
     assert dist.version == seqpgm.__version__
     scripts = {ep.name: ep.value for ep in dist.entry_points if ep.group == "console_scripts"}
     assert scripts == {"seqpgm": "seqpgm.cli:main"}
+
+
+def _groups_and_commands():
+    """(path, click command) of every group and command under `seqpgm`, root excluded."""
+    root = typer.main.get_command(app)
+    found, stack = [], [((), root)]
+    while stack:
+        path, command = stack.pop()
+        for name, sub in getattr(command, "commands", {}).items():
+            found.append(((*path, name), sub))
+            stack.append(((*path, name), sub))
+    return found
+
+
+def _listed_summaries(help_text: str) -> dict[str, str]:
+    """The 'Commands:' section of a help page: name → its summary, wrapped lines joined."""
+    section = help_text.split("Commands:\n", 1)[1]
+    summaries: dict[str, str] = {}
+    name = None
+    for line in section.splitlines():
+        entry = re.match(r"^  (\S+)\s{2,}(.*)$", line)
+        if entry:
+            name, summaries[entry.group(1)] = entry.group(1), entry.group(2).strip()
+        elif line.startswith("   ") and name is not None:
+            summaries[name] += " " + line.strip()
+    return summaries
+
+
+@pytest.mark.parametrize("width", [80, 200])
+def test_every_summary_in_the_help_reads_whole(width):
+    # click makes a summary from the help's first sentence and cuts it there ("Stock movement
+    # prediction (thesis ch.") or at the column's width ("…"): each one is given whole instead
+    commands = _groups_and_commands()
+    assert len(commands) > 20
+    for path, command in commands:
+        summary = command.short_help
+        assert summary, f"seqpgm {' '.join(path)} has no short_help"
+        assert summary.endswith((".", ")")) and summary.count("(") == summary.count(")"), summary
+        parent = list(path[:-1])
+        result = runner.invoke(app, [*parent, "--help"], terminal_width=width)
+        assert result.exit_code == 0, result.output
+        listed = _listed_summaries(result.output)
+        assert listed[path[-1]] == summary, (path, listed[path[-1]])

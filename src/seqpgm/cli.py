@@ -30,9 +30,16 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-app.add_typer(mrf_app, name="mrf")
-app.add_typer(rl_app, name="rl")
-app.add_typer(market_app, name="market")
+# click would cut a group's help at its first period ("thesis ch."): each summary is given whole
+app.add_typer(mrf_app, name="mrf", short_help="Binary MRFs with lower linear envelope potentials.")
+app.add_typer(
+    rl_app, name="rl", short_help="Skill-Action RL and its baselines: train, evaluate, plot."
+)
+app.add_typer(
+    market_app,
+    name="market",
+    short_help="Stock movement prediction (thesis ch. 5): data to tables.",
+)
 
 
 def _print_version(value: bool) -> None:
@@ -53,7 +60,7 @@ def _root(
     """seqpgm command line."""
 
 
-@app.command()
+@app.command(short_help="Run the main jobs end to end on built-in data (minutes).")
 def demo(
     out: Annotated[Path, typer.Option(help="Directory for the demo's outputs.")] = Path("demo-out"),
     quick: Annotated[

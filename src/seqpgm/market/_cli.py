@@ -87,7 +87,7 @@ class Split(StrEnum):
     all = "all"
 
 
-@app.command("validate")
+@app.command("validate", short_help="Check bar data; exit 1 when `train` would refuse it.")
 def validate(
     data: Annotated[Path, typer.Option(help="Bar file (.csv / .parquet) or a directory of them.")],
     tz: Annotated[str | None, typer.Option(help=TZ_HELP)] = None,
@@ -118,7 +118,7 @@ def validate(
         raise typer.Exit(code=1)
 
 
-@app.command("synth")
+@app.command("synth", short_help="Write a synthetic lead-lag market: minute bars, sectors.")
 def synth(
     out: Annotated[Path, typer.Option(help="Directory for bars.parquet and sectors.csv.")],
     sectors: Annotated[int, typer.Option(min=1, help="Number of sectors.")] = 4,
@@ -173,7 +173,7 @@ def synth(
         )
 
 
-@app.command("pse")
+@app.command("pse", short_help="Write real daily PSE bars and their sectors.")
 def pse(
     out: Annotated[
         Path, typer.Option(help="Directory for bars.parquet, sectors.csv and source.json.")
@@ -232,7 +232,7 @@ def pse(
     )
 
 
-@app.command("train")
+@app.command("train", short_help="Train a baseline, MMPL or an MRF model (table 5.2).")
 def train(
     data: Annotated[Path, typer.Option(help="Bar file or directory.")],
     out: Annotated[Path, typer.Option(help="Run directory.")],
@@ -374,7 +374,7 @@ def train(
     run_training(config, out, resume=resume, echo=typer.echo, progress=progress)
 
 
-@app.command("evaluate")
+@app.command("evaluate", short_help="Evaluate a trained run: accuracy, precision, recall, F1.")
 def evaluate(
     run: Annotated[Path, typer.Option(help="Run directory written by `train`.")],
     data: Annotated[
@@ -398,7 +398,7 @@ def evaluate(
     run_evaluation(run, data, split.value, out, echo=typer.echo, tz=tz)
 
 
-@app.command("table")
+@app.command("table", short_help="Table 5.2's layout over market runs.")
 def table(
     runs: Annotated[
         list[Path],
@@ -428,7 +428,7 @@ def table(
     typer.echo(format_runs_table(read_runs(sweep_run_dirs(runs), stages), format.value))
 
 
-@app.command("consistency")
+@app.command("consistency", short_help="Fig. 5.3: consistency heatmaps over one sector.")
 def consistency(
     run: Annotated[Path, typer.Argument(help="Run directory of an MRF model.")],
     sector: Annotated[str, typer.Option(help="The sector whose symbols are compared.")],
@@ -451,7 +451,7 @@ def consistency(
     typer.echo(consistency_figure(run, sector, out, interval, scale.value))
 
 
-@app.command("sweep")
+@app.command("sweep", short_help="Train a grid of market runs, resumably.")
 def sweep_command(
     config: Annotated[
         Path,

@@ -82,7 +82,10 @@ def run_inference_demo(
     return summary
 
 
-@app.command("infer-checkerboard")
+@app.command(
+    "infer-checkerboard",
+    short_help="Exact MAP on a noisy checkerboard with a hand-set envelope (§4.4.2).",
+)
 def infer_checkerboard(
     out: Annotated[Path, typer.Option(help="Directory for inference.png and inference.json.")],
     size: Annotated[int, typer.Option(min=1, help="Board side in pixels.")] = 128,
@@ -117,7 +120,10 @@ class Method(StrEnum):
     both = "both"
 
 
-@app.command("checkerboard")
+@app.command(
+    "checkerboard",
+    short_help="Learn envelopes on checkerboards: LSSVM and Gould-2015 SSVM (§4.4).",
+)
 def checkerboard_experiment(
     out: Annotated[Path, typer.Option(help="Directory for results.json and the figures.")],
     kind: Annotated[

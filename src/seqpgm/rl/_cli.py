@@ -26,7 +26,7 @@ PresetName = StrEnum("PresetName", {name: name for name in PRESETS})  # type: ig
 EvalMode = StrEnum("EvalMode", {name: name for name in ("sampled", "mean_action", "deterministic")})  # type: ignore[misc]
 
 
-@app.command("train")
+@app.command("train", short_help="Train one agent into a run directory, or resume a run.")
 def train_command(
     out: Annotated[Path, typer.Option(help="Run directory (must be empty unless --resume).")],
     env: Annotated[
@@ -123,7 +123,7 @@ def _summary_line(summary: dict[str, Any]) -> str:
     )
 
 
-@app.command("eval")
+@app.command("eval", short_help="Evaluate a trained agent on fresh episodes.")
 def eval_command(
     run: Annotated[Path, typer.Option(help="A run directory written by `seqpgm rl train`.")],
     episodes: Annotated[int, typer.Option(help="Episodes to run.")] = 10,
@@ -161,7 +161,9 @@ def eval_command(
         )
 
 
-@app.command("modes")
+@app.command(
+    "modes", short_help="Evaluate agents in three modes: sampled, mean actions, deterministic."
+)
 def modes_command(
     run_dirs: Annotated[
         list[Path],
@@ -219,7 +221,7 @@ LabelBy = Annotated[
 ]
 
 
-@app.command("plot")
+@app.command("plot", short_help="Learning curves over runs (fig. 3.1).")
 def plot_command(
     run_dirs: RunDirs,
     out: Annotated[Path, typer.Option(help="The PNG to write.")],
@@ -262,7 +264,7 @@ def plot_command(
     )
 
 
-@app.command("table")
+@app.command("table", short_help="Final returns, algorithms × environments (tables 3.1-3.2).")
 def table_command(
     run_dirs: RunDirs,
     at: Annotated[int, typer.Option(help="The step of the final return (thesis: 1000000).")],
@@ -362,7 +364,9 @@ skills_app = typer.Typer(
     "skill context vectors decoded into actions.",
     no_args_is_help=True,
 )
-app.add_typer(skills_app, name="skills")
+app.add_typer(
+    skills_app, name="skills", short_help="Interpret a hierarchical run's skills (figs. 3.2-3.6)."
+)
 
 SkillRun = Annotated[
     Path,
@@ -580,7 +584,7 @@ def skills_perturb_command(
 # -- seqpgm rl render: an episode drawn off-screen, the active skill marked ------------------------
 
 
-@app.command("render")
+@app.command("render", short_help="A video or frame strip of one episode, skills marked.")
 def render_command(
     run: Annotated[
         Path,
@@ -667,7 +671,7 @@ def render_command(
 # -- seqpgm rl sweep: env × algo × seed grids on this machine or a Ray cluster ---------------------
 
 
-@app.command("sweep")
+@app.command("sweep", short_help="Train a grid of env × algo × seed runs, resumably.")
 def sweep_command(
     config: Annotated[
         Path,
