@@ -14,6 +14,8 @@ from typing import Annotated
 import typer
 
 from seqpgm import __version__
+from seqpgm._util.options import Threads
+from seqpgm._util.threads import DEFAULT_THREADS, use_threads
 from seqpgm.errors import InterruptedRunError, SeqpgmError
 from seqpgm.market._cli import app as market_app
 from seqpgm.mrf._cli import app as mrf_app
@@ -66,11 +68,13 @@ def demo(
     quick: Annotated[
         bool, typer.Option(help="A tiny market and one epoch for the market chain (for tests).")
     ] = False,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Run the main jobs end to end on built-in data, each for a short while.
 
     The demo's own outputs in OUT are replaced on every run.
     """
+    use_threads(threads)
     from seqpgm.mrf._cli import run_inference_demo
     from seqpgm.mrf.experiments import run_checkerboard
 
@@ -81,24 +85,25 @@ def demo(
         "monotonous", ("lssvm", "ssvm"), 1, out / "mrf-learning", echo=typer.echo, overwrite=True
     )
     typer.echo("== RL: a short Skill-Action run on InvertedPendulum-v5 (thesis Algorithm 1) ==")
-    _rl_demo(out / "rl-sa")
+    _rl_demo(out / "rl-sa", threads)
     typer.echo(
         "== Market: DARNN and DARNN+MRFs on a synthetic lead-lag market, table 5.2's layout "
         "and fig. 5.3 (thesis §5.2-5.4) =="
     )
     from seqpgm.market._cli import run_market_demo
 
-    run_market_demo(out / "market", epochs=1 if quick else 3, quick=quick)
+    run_market_demo(out / "market", epochs=1 if quick else 3, quick=quick, threads=threads)
     typer.echo(f"demo outputs are in {out}")
 
 
-def _rl_demo(out: Path) -> None:
+def _rl_demo(out: Path, threads: int) -> None:
     import shutil
 
     from seqpgm.rl.training import evaluate, train
 
     shutil.rmtree(out, ignore_errors=True)  # the demo's own run, replaced each time
-    summary = train("sa", "InvertedPendulum-v5", 20_480, 0, out, progress=False)
+    hparams = {"num_threads": threads}
+    summary = train("sa", "InvertedPendulum-v5", 20_480, 0, out, hparams=hparams, progress=False)
     result = evaluate(out, episodes=5, deterministic=True)
     typer.echo(
         f"SA, {summary['steps']} steps: mean training return of the last 20 episodes "

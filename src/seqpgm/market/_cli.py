@@ -10,7 +10,9 @@ from typing import Annotated
 
 import typer
 
+from seqpgm._util.options import Threads
 from seqpgm._util.sweep_options import Address, Backend, SweepBackend, Workers
+from seqpgm._util.threads import DEFAULT_THREADS, torch_threads, use_threads
 
 app = typer.Typer(
     rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
@@ -325,7 +327,7 @@ def train(
     ] = None,
     tz: Annotated[str | None, typer.Option(help=TZ_HELP)] = None,
     adjust: Annotated[bool, typer.Option(help=ADJUST_HELP)] = False,
-    threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
+    threads: Threads = DEFAULT_THREADS,
     progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
 ) -> None:
     """Train a baseline or MMPL (table 5.2) and evaluate it on the last days.
@@ -339,10 +341,7 @@ def train(
     from seqpgm.market.training import TrainConfig
     from seqpgm.market.training import train as run_training
 
-    if threads is not None:
-        import torch
-
-        torch.set_num_threads(threads)
+    use_threads(threads)
     config = TrainConfig(
         data=str(data),
         model=model.value,
@@ -387,12 +386,14 @@ def evaluate(
     tz: Annotated[
         str | None, typer.Option(help="The exchange's time zone for --data (default: the run's).")
     ] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Evaluate a trained run: accuracy, precision, recall, F1 (up positive), per symbol.
 
     Prints the pooled metrics beside the majority-class and always-up baselines, flags a
     model that predicts one class for every sample, and prints the table per symbol.
     """
+    use_threads(threads)
     from seqpgm.market.training import evaluate as run_evaluation
 
     run_evaluation(run, data, split.value, out, echo=typer.echo, tz=tz)
@@ -529,7 +530,9 @@ def demo_verdict(metrics: dict, quick: bool) -> str:
     )
 
 
-def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
+def run_market_demo(
+    out: Path, epochs: int = 3, quick: bool = False, threads: int = DEFAULT_THREADS
+) -> str:
     """Table 5.2's chain on the default synthetic lead-lag market, printed as the table.
 
     Synthesises the market (``seqpgm market synth`` defaults: 4 sectors × 6 stocks × 20 days),
@@ -552,6 +555,8 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
         Training epochs of stage 1.
     quick : bool
         The tiny market instead of the default one.
+    threads : int
+        torch CPU threads of the training, restored after it.
 
     Returns
     -------
@@ -559,8 +564,6 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
         The table, as printed.
     """
     import shutil
-
-    import torch
 
     from seqpgm.market.consistency import consistency_figure
     from seqpgm.market.synthetic import write_synthetic
@@ -580,12 +583,10 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     for earlier in ("run", "darnn", "mmpl"):  # the runs of earlier demos
         shutil.rmtree(out / earlier, ignore_errors=True)
     runs = []
-    threads = torch.get_num_threads()
     # batches of 256 small sequences: a second thread adds a third on an idle machine (DARNN
     # 1,466 → 1,938 samples/s) but, on a busy one, makes each step wait for a core (measured
-    # 8x slower with 2 threads beside 2 busy cores)
-    torch.set_num_threads(1)
-    try:
+    # 8x slower with 2 threads beside 2 busy cores): DEFAULT_THREADS = 1
+    with torch_threads(threads):
         for model in DEMO_MODELS:
             run = out / model
             for name in RUN_FILES:  # the demo's own outputs are replaced, nothing else
@@ -600,8 +601,6 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
             )
             run_training(config, run, echo=typer.echo, progress=False)
             runs.append(run)
-    finally:
-        torch.set_num_threads(threads)
     table = format_runs_table(read_runs(runs, stages=True))
     names = " ".join(map(str, runs))
     typer.echo(f"-- table 5.2's layout (seqpgm market table --stages {names}) --")

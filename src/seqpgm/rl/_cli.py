@@ -8,7 +8,9 @@ from typing import Annotated, Any
 
 import typer
 
+from seqpgm._util.options import Threads
 from seqpgm._util.sweep_options import Address, Backend, SweepBackend, Workers
+from seqpgm._util.threads import DEFAULT_THREADS, use_threads
 from seqpgm.rl._registry import ALGORITHM_PATHS
 from seqpgm.rl.presets import PRESETS
 
@@ -81,6 +83,14 @@ def train_command(
         typer.Option(help="Updates between rewrites of checkpoint.pt (default: 5)."),
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show a progress bar.")] = True,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="torch CPU threads of the run, its num_threads (default 1; --resume: the "
+            "run's). 1 was the fastest measured with other processes on the cores (README).",
+        ),
+    ] = None,
 ) -> None:
     """Train one agent; writes config.json, progress.csv, skills.csv, tb/, checkpoints, final.pt.
 
@@ -88,6 +98,8 @@ def train_command(
     """
     from seqpgm.rl.training import load_hparams, train
 
+    hparams = _with_threads(load_hparams(config), threads)
+    use_threads(threads or DEFAULT_THREADS)  # training itself runs with the run's num_threads
     summary = train(
         algo.value if algo is not None else None,
         env,
@@ -95,7 +107,7 @@ def train_command(
         seed,
         out,
         num_envs,
-        load_hparams(config),
+        hparams,
         resume,
         snapshot_every,
         progress,
@@ -104,6 +116,19 @@ def train_command(
         preset=preset.value if preset is not None else None,
     )
     typer.echo(_summary_line(summary))
+
+
+def _with_threads(hparams: dict[str, Any], threads: int | None) -> dict[str, Any]:
+    """``hparams`` with ``--threads`` as their ``num_threads``; a --config that says otherwise
+    is refused rather than overridden."""
+    if threads is None:
+        return hparams
+    given = hparams.get("num_threads", threads)
+    if given != threads:
+        from seqpgm.errors import ConfigError
+
+        raise ConfigError(f"--threads {threads} contradicts the config's num_threads = {given!r}")
+    return {**hparams, "num_threads": threads}
 
 
 def _summary_line(summary: dict[str, Any]) -> str:
@@ -141,9 +166,11 @@ def eval_command(
             "sampled, or deterministic with --deterministic."
         ),
     ] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Evaluate a trained agent on fresh episodes; prints mean ± std return and, for a
     hierarchical agent, how long it keeps a skill."""
+    use_threads(threads)
     from seqpgm.rl.training import evaluate
 
     result = evaluate(run, episodes, deterministic, mode=mode.value if mode else None)
@@ -172,10 +199,12 @@ def modes_command(
     episodes: Annotated[int, typer.Option(help="Episodes per run and mode.")] = 10,
     seed_offset: Annotated[int, typer.Option(help="Added to each run's seed.")] = 10_000,
     csv: Annotated[Path | None, typer.Option(help="Also write the rows as CSV.")] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Evaluate each run's agent sampled, with mean actions and sampled skills, and
     deterministic (most likely skills, mean actions), with how long it keeps a skill in each:
     SA's argmax skill can be far worse than its samples."""
+    use_threads(threads)
     from seqpgm.rl.analysis.modes import evaluation_modes, modes_table
     from seqpgm.sweep.plan import sweep_run_dirs
 
@@ -305,10 +334,12 @@ def table_command(
             "repeatable."
         ),
     ] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Tables 3.1/3.2: mean ± std (n) of the final return at --at (the mean of each run's last
     20 training episodes), algorithms × environments, best in bold; runs that have not
     reached --at are listed below."""
+    use_threads(threads)
     from seqpgm.rl.analysis import final_returns, results_table
     from seqpgm.rl.analysis._runs import group_notes, load_runs
     from seqpgm.rl.analysis.returns import agent_step_notes
@@ -456,9 +487,11 @@ def skills_sequence_command(
     seed_offset: SeedOffset = 10_000,
     csv: DataOut = None,
     title: Annotated[str | None, typer.Option(help="A title above the figure.")] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Fig. 3.3: skill activation sequences of the trained agent (final.pt, else
     checkpoint.pt) on fresh episodes, one row per episode, one colour per skill."""
+    use_threads(threads)
     from seqpgm.rl.analysis import plot_skill_sequences, skill_sequences
     from seqpgm.rl.analysis.skills import hierarchical_config
 
@@ -487,9 +520,11 @@ def skills_heatmap_command(
     ] = None,
     csv: DataOut = None,
     title: Annotated[str | None, typer.Option(help="A title above the figure.")] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Fig. 3.4: the heatmap of the skill context matrix W_S (skills × context dimensions)
     of the trained SA agent; --usage: option usage, for any hierarchical run."""
+    use_threads(threads)
     from seqpgm.rl.analysis import (
         option_usage,
         plot_option_usage,
@@ -553,10 +588,12 @@ def skills_perturb_command(
     ] = False,
     csv: DataOut = None,
     title: Annotated[str | None, typer.Option(help="A title above the figure.")] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Figs. 3.5-3.6: add each perturbation to one dimension of a skill's context vector,
     decode with the agent's action policy on recorded states, and plot the mean primary
     action of every action dimension against the perturbation."""
+    use_threads(threads)
     from seqpgm.errors import InputError
     from seqpgm.rl.analysis import perturb_skill_context, plot_perturbation
 
@@ -635,11 +672,13 @@ def render_command(
             "(default: the model's first camera, which tracks the agent in gymnasium's tasks)."
         ),
     ] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """A video or frame strip of one episode of a trained run, the active skill marked on each
     frame: a bar in the skill's colour labelled "skill k" (k as in skills.csv). Runs without
     skills (ppo) are drawn unmarked. MuJoCo draws off-screen through EGL or OSMesa: MUJOCO_GL
     chooses one; unset, egl then osmesa are tried."""
+    use_threads(threads)
     from seqpgm.rl.render import render_run
 
     episode = render_run(

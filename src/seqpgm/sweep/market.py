@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from seqpgm._util.keys import check_known_keys
+from seqpgm._util.threads import torch_threads
 from seqpgm.errors import ConfigError, SeqpgmError
 from seqpgm.sweep._locks import wait_for_lock
 from seqpgm.sweep.plan import (
@@ -171,8 +172,6 @@ def train_market_run(
         The options of the synthetic market at ``config["data"]``, written first when it is
         not there yet (by whichever run gets to it first; the others wait for it).
     """
-    import torch
-
     from seqpgm.market.training import TrainConfig, train
 
     train_config = TrainConfig.from_dict(config)
@@ -181,9 +180,9 @@ def train_market_run(
     if _finished(run_dir, train_config.epochs):
         echo(f"{run_dir} is finished already")
         return
-    torch.set_num_threads(threads)
     resume = (run_dir / "config.json").is_file()
-    metrics = train(train_config, run_dir, resume=resume, echo=echo, progress=False)
+    with torch_threads(threads):
+        metrics = train(train_config, run_dir, resume=resume, echo=echo, progress=False)
     echo(f"test accuracy {100 * metrics['accuracy']:.2f} %, F1 {100 * metrics['f1']:.2f} %")
 
 

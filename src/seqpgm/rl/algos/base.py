@@ -34,6 +34,7 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm._util.keys import check_known_keys
+from seqpgm._util.threads import torch_threads
 from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.rl.algos._epochs import run_epochs
 from seqpgm.rl.algos._noise import NoiseStream, RolloutNoise
@@ -70,7 +71,9 @@ PREDICT_SEED_OFFSET = 2**32
 class OnPolicyConfig:
     """Hyper-parameters shared by the PPO-style algorithms (DAC's settings, thesis §3.5).
 
-    ``activation`` is that of every hidden layer (one of :data:`ACTIVATIONS`);
+    ``num_threads`` is torch's CPU thread count while :meth:`OnPolicyAlgorithm.learn` runs
+    (the caller's count is restored after it); ``activation`` is that of every hidden layer
+    (one of :data:`ACTIVATIONS`);
     ``time_limit`` one of :data:`TIME_LIMITS`, ``value_target`` one of :data:`VALUE_TARGETS`
     (the upstream codes' settings, docs/deviations.md).
     """
@@ -213,7 +216,6 @@ class OnPolicyAlgorithm:
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise InputError(f"seed must be a non-negative integer, got {seed!r}")
         self.config = self.config_class.from_dict(hparams, where=f"{self.algo_name} config")
-        torch.set_num_threads(self.config.num_threads)
         self.env_id = env
         self.seed = int(seed)
         self.num_envs = num_envs
@@ -446,14 +448,16 @@ class OnPolicyAlgorithm:
         if self._obs is None:
             self._start_episodes()
         self._logger = logger
-        while self.num_timesteps < target:
-            remaining = -(-(target - self.num_timesteps) // self.num_envs)
-            stats = self._iterate(remaining, logger)
-            self.num_updates += 1
-            if logger is not None:
-                logger.update(self.num_timesteps, stats)
-            if callback is not None and callback(self, stats) is False:
-                break
+        # the run's thread count for training only: the caller's count is restored after
+        with torch_threads(self.config.num_threads):
+            while self.num_timesteps < target:
+                remaining = -(-(target - self.num_timesteps) // self.num_envs)
+                stats = self._iterate(remaining, logger)
+                self.num_updates += 1
+                if logger is not None:
+                    logger.update(self.num_timesteps, stats)
+                if callback is not None and callback(self, stats) is False:
+                    break
         return self
 
     def _iterate(self, remaining: int, logger: RolloutLogger | None) -> dict[str, float]:
