@@ -1,6 +1,8 @@
 """The turkey task of thesis §3.4.1 and the evidence for wide value functions."""
 
 import itertools
+import subprocess
+import sys
 import warnings
 
 import gymnasium as gym
@@ -310,3 +312,49 @@ def test_the_learner_checks_episode_counts_and_observations():
         learner.learn(0)
     with pytest.raises(InputError, match="one-hot"):
         learner.predict(np.array([0.5, 0.5], np.float32))
+
+
+# Each in a fresh interpreter: registration happens at import, once per process.
+REGISTRATION_SCRIPTS = {
+    "import seqpgm.rl, then gymnasium": (
+        "import seqpgm.rl\nimport gymnasium as gym\n"
+        "assert 'torch' not in sys.modules  # registering loads neither torch nor the env module\n"
+        "assert 'seqpgm.rl.envs.turkey' not in sys.modules\n"
+        "env = gym.make('seqpgm/Turkey-v0')"
+    ),
+    "gymnasium, then import seqpgm.rl": (
+        "import gymnasium as gym\nimport seqpgm.rl\nenv = gym.make('seqpgm/Turkey-v0')"
+    ),
+    "gym.register_envs(seqpgm.rl)": (
+        "import gymnasium as gym\nimport seqpgm.rl\ngym.register_envs(seqpgm.rl)\n"
+        "env = gym.make('seqpgm/TurkeyContinuous-v0')"
+    ),
+    "module:id, no import": (
+        "import gymnasium as gym\nenv = gym.make('seqpgm.rl.envs:seqpgm/Turkey-v0')\n"
+        "assert 'seqpgm.rl' in sys.modules"
+    ),
+}
+
+
+@pytest.mark.parametrize("script", REGISTRATION_SCRIPTS.values(), ids=REGISTRATION_SCRIPTS)
+def test_gym_make_finds_the_turkey_ids(script):
+    check = (
+        "\nobs, _ = env.reset(seed=0)\nenv.step(env.action_space.sample())\n"
+        "print(type(env.unwrapped).__name__, env.spec.id)"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", f"import sys\n{script}{check}"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split()[0] == "TurkeyEnv"
+
+
+def test_registering_twice_changes_nothing():
+    from seqpgm.rl._gym_ids import register_ids
+
+    before = gym.spec(TURKEY_ID)
+    register_ids(gym)
+    assert gym.spec(TURKEY_ID) is before

@@ -25,7 +25,11 @@ read_runs, learning_curves, plot_learning_curves, final_returns, results_table, 
     learning curves and figure, final returns at a step and tables 3.1-3.2, and the share of
     evaluation steps a HalfCheetah agent spends upside down. They return pandas DataFrames.
 
-torch, gymnasium and pandas are imported when one of these is first used.
+torch, gymnasium and pandas are imported when one of these is first used. Importing this package
+registers the gymnasium ids ``seqpgm/Turkey-v0`` and ``seqpgm/TurkeyContinuous-v0`` (the turkey
+task of §3.4.1; at once if gymnasium is loaded, else when it is first imported), so
+``gym.make("seqpgm/Turkey-v0")`` and ``gym.register_envs(seqpgm.rl)`` work as with other
+gymnasium plug-ins.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from seqpgm._util.lazy import lazy_attributes
+from seqpgm.rl._gym_ids import register_on_import
 
 if TYPE_CHECKING:
     from seqpgm.rl.algos import (
@@ -85,6 +90,8 @@ __all__ = [
     "train",
     "upside_down_share",
 ]
+
+register_on_import()
 
 __getattr__, __dir__ = lazy_attributes(
     __name__,

@@ -60,6 +60,7 @@ from numpy.polynomial import Polynomial
 from numpy.typing import NDArray
 
 from seqpgm.errors import InputError
+from seqpgm.rl._gym_ids import TURKEY_CONTINUOUS_ID, TURKEY_ID, register_ids
 
 __all__ = [
     "COOKED",
@@ -74,10 +75,6 @@ __all__ = [
     "optimal_return",
 ]
 
-TURKEY_ID = "seqpgm/Turkey-v0"
-"""The task with ``Discrete(2)`` actions."""
-TURKEY_CONTINUOUS_ID = "seqpgm/TurkeyContinuous-v0"
-"""The task with a ``Box(-1, 1, (1,))`` action thresholded at 0, for :mod:`seqpgm.rl`'s agents."""
 
 STUFF, ROAST = 0, 1
 """Action indices (of the discrete task; the continuous one maps a < 0 to STUFF)."""
@@ -313,11 +310,4 @@ def _check_analysis_args(max_steps: Any, gamma: Any) -> None:
         raise InputError(f"gamma must be a number in [0, 1], got {gamma!r}")
 
 
-# Guarded so that re-importing the module (e.g. importlib.reload) does not re-register.
-if TURKEY_ID not in gym.registry:
-    gym.register(TURKEY_ID, entry_point="seqpgm.rl.envs.turkey:TurkeyEnv")
-    gym.register(
-        TURKEY_CONTINUOUS_ID,
-        entry_point="seqpgm.rl.envs.turkey:TurkeyEnv",
-        kwargs={"continuous": True},
-    )
+register_ids(gym)  # what `import seqpgm.rl` has done already, unless gymnasium came later
