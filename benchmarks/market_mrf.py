@@ -75,7 +75,7 @@ def bench_map(n_steps: int, n_symbols: int, n_sectors: int, repeats: int) -> dic
     small_features, small_labels, _, _ = _planted(200, n_sectors, n_symbols // n_sectors, 1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        head = SectorMRFHead(n_lines=10, random_state=0).fit(
+        head = SectorMRFHead(SectorMRFHead.default_learner(n_lines=10, random_state=0)).fit(
             small_features, small_labels, sectors, index_weights
         )
     end_to_end = _best_seconds(lambda: head.predict(features, mask), repeats)
@@ -96,7 +96,7 @@ def bench_map(n_steps: int, n_symbols: int, n_sectors: int, repeats: int) -> dic
 def bench_fit(n_steps: int, n_sectors: int, per_sector: int) -> dict:
     features, labels, sectors, signal = _planted(n_steps, n_sectors, per_sector, 2)
     test_features, test_labels, _, test_signal = _planted(n_steps, n_sectors, per_sector, 3)
-    head = SectorMRFHead(n_lines=10, random_state=0)
+    head = SectorMRFHead(SectorMRFHead.default_learner(n_lines=10, random_state=0))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         start = time.perf_counter()

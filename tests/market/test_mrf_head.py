@@ -35,7 +35,11 @@ def _sign_accuracy(features, labels):
 def _fit(features, labels, sectors, **params):
     with warnings.catch_warnings():
         warnings.simplefilter("error", ConvergenceWarning)  # these fits must converge
-        return SectorMRFHead(n_lines=4, random_state=0, **params).fit(features, labels, sectors)
+        return (
+            SectorMRFHead(SectorMRFHead.default_learner(n_lines=4, random_state=0))
+            .set_params(**params)
+            .fit(features, labels, sectors)
+        )
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +75,7 @@ def test_shuffled_sectors_give_no_gain(planted):
 def test_per_sector_envelopes_learn_where_sectors_agree():
     features, labels, groups = _planted(1500, seed=2, agreement=[0.95, 0.95, 0.5, 0.5], groups=4)
     names = np.array(["a", "b", "c", "d"])[groups]
-    head = _fit(features, labels, names, envelopes="per_sector", C=10.0)
+    head = _fit(features, labels, names, envelopes="per_sector", learner__C=10.0)
     assert head.sector_names_ == ("a", "b", "c", "d") and len(head.envelopes_) == 4
     humps = [e(0.5) - (e(0.0) + e(1.0)) / 2 for e in head.envelopes_]
     # sectors that agree get a consistency hump at least twice that of independent ones
@@ -116,7 +120,9 @@ def test_predictions_are_the_mincut_map_of_every_step(envelopes):
     features[~mask] = np.nan  # absent nodes may hold anything
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        head = SectorMRFHead(n_lines=4, C=10.0, envelopes=envelopes, random_state=0)
+        head = SectorMRFHead(
+            SectorMRFHead.default_learner(n_lines=4, C=10.0, random_state=0), envelopes
+        )
         head.fit(features, labels, groups, index_weights, mask)
     predicted = head.predict(features, mask)
     assert predicted.dtype == np.int8 and np.all(predicted[~mask] == -1)
@@ -167,7 +173,9 @@ def small_head():
     features, labels, groups = _planted(40, seed=4, groups=2, per_group=3)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        head = SectorMRFHead(n_lines=3, random_state=0).fit(features, labels, groups)
+        head = SectorMRFHead(SectorMRFHead.default_learner(n_lines=3, random_state=0)).fit(
+            features, labels, groups
+        )
     return head, features, labels, groups
 
 
@@ -192,7 +200,7 @@ def test_bad_fit_input_is_rejected(small_head, change, message):
     _, features, labels, groups = small_head
     args = change(features, labels, groups, np.ones(6), np.ones(labels.shape, dtype=bool))
     with pytest.raises(InputError, match=message):
-        SectorMRFHead(n_lines=2).fit(*args)
+        SectorMRFHead(SectorMRFHead.default_learner(n_lines=2)).fit(*args)
 
 
 def test_nan_features_are_an_error_only_where_present(small_head):

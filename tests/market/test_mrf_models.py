@@ -159,7 +159,7 @@ def test_map_labels_are_those_of_the_head_and_of_evaluate(market, mrf_run):
     val_features, val_labels, val_mask, _ = stage2.panel_arrays(
         dataset, "val", predict_logits(model, dataset, dataset.indices("val"))
     )
-    head = SectorMRFHead(n_lines=4, C=10.0, random_state=config.seed)
+    head = SectorMRFHead(SectorMRFHead.default_learner(n_lines=4, C=10.0, random_state=config.seed))
     head.fit(val_features, val_labels, names, weights, val_mask)
     test_logits = predict_logits(model, dataset, dataset.indices("test"))
     features, _, mask, position = stage2.panel_arrays(dataset, "test", test_logits)

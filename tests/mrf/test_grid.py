@@ -182,4 +182,5 @@ def test_learners_take_label_images():
     np.testing.assert_array_equal(image.theta_, flat.theta_)
     assert image.score([board], [truth.reshape(32, 32)]) == flat.score([board], [truth])
     (labels,) = image.predict([board])
-    assert board.to_image(labels).shape == (32, 32)
+    assert labels.shape == (32, 32)
+    np.testing.assert_array_equal(labels, board.to_image(flat.predict([board])[0].ravel()))

@@ -123,9 +123,9 @@ def test_latent_ssvm_learns_the_monotonous_board(latent_fit):
     assert fitted.theta_[0] >= fitted.eps
     assert np.all(fitted.theta_[1:k] <= -fitted.eps)
     assert np.all(fitted.theta_[k : 2 * k - 1] >= fitted.eps)
-    (labels,) = fitted.predict([test_mrf])
-    assert labels.dtype == np.int8 and labels.shape == (test_mrf.n_nodes,)
-    assert np.mean(labels == test_truth) == fitted.score([test_mrf], [test_truth])
+    (labels,) = fitted.predict([test_mrf])  # a board: an (H, W) image, as the README says
+    assert labels.dtype == np.int8 and labels.shape == test_mrf.grid_shape
+    assert np.mean(labels.ravel() == test_truth) == fitted.score([test_mrf], [test_truth])
 
 
 def test_envelope_ssvm_learns_the_monotonous_board(envelope_fit):
@@ -145,7 +145,7 @@ def test_envelope_ssvm_learns_the_monotonous_board(envelope_fit):
     concavity = -samples[:-2] + 2 * samples[1:-1] - samples[2:]
     assert np.all(concavity >= -1e-7)
     (labels,) = fitted.predict([test_mrf])
-    assert labels.dtype == np.int8 and labels.shape == (test_mrf.n_nodes,)
+    assert labels.dtype == np.int8 and labels.shape == test_mrf.grid_shape
 
 
 def test_verbose_prints_one_line_per_inner_iteration(capsys):
@@ -407,13 +407,13 @@ def test_unlearned_pairwise_edges_keep_their_weights_in_predict(request, fixture
     mrf, _ = _board(size=32, square=8, seed=3)
     edges = _grid_edges(32)
     strong = BinaryMRF(mrf.unary, edges, np.full(len(edges), 50.0), mrf.cliques)
-    (labels,) = fitted.predict([strong])
+    (labels,) = fitted.predict([strong])  # strong has no grid_shape: one label per node
     expected = _scaled_mrf(strong, fitted.unary_weight_, 1.0).map(fitted.envelope_).labels
     np.testing.assert_array_equal(labels, expected)
     # the edges matter here: without them the prediction is another labelling
     without = _scaled_mrf(mrf, fitted.unary_weight_, 1.0).map(fitted.envelope_).labels
     assert not np.array_equal(labels, without)
-    np.testing.assert_array_equal(fitted.predict([mrf])[0], without)
+    np.testing.assert_array_equal(fitted.predict([mrf])[0], mrf.to_image(without))
 
 
 @pytest.mark.parametrize("cls", [LatentSSVM, EnvelopeSSVM])
@@ -568,23 +568,20 @@ def test_converged_fit_does_not_warn(cls):
 
 
 @pytest.mark.parametrize("fixture", ["latent_fit", "envelope_fit"])
-def test_predict_refuses_parameters_changed_since_fit(request, fixture):
-    """Predicting with changed hyper-parameters is refused, and the fitted model comes back."""
+def test_parameters_set_after_fit_wait_for_the_next_fit(request, fixture):
+    """scikit-learn's contract: set_params after fit leaves predict and score to the fitted
+    model (n_lines / n_samples shape θ, so the new value would misread it)."""
     _, fitted = request.getfixturevalue(fixture)
-    mrf, _ = _board(seed=1)
-    before = fitted.predict([mrf])[0]
+    mrf, truth = _board(seed=1)
     clone = type(fitted)(**fitted.get_params())
     clone.__dict__.update({k: v for k, v in fitted.__dict__.items() if k.endswith("_")})
-    np.testing.assert_array_equal(clone.predict([mrf])[0], before)
+    before = clone.predict([mrf])[0]
+    accuracy = clone.score([mrf], [truth])
     name = "n_lines" if isinstance(fitted, LatentSSVM) else "n_samples"
-    original = getattr(fitted, name)
-    clone.set_params(**{name: 5})
-    with pytest.raises(NotFittedError, match=rf"^{name} changed since fit; call fit again"):
-        clone.predict([mrf])
-    with pytest.raises(NotFittedError, match=f"{name} changed"):
-        clone.score([mrf], [before])
-    clone.set_params(**{name: original})
-    np.testing.assert_array_equal(clone.predict([mrf])[0], before)
+    assert clone.set_params(**{name: 5, "learn_pairwise": True}) is clone
+    assert getattr(clone, name) == 5  # the parameter is set ...
+    np.testing.assert_array_equal(clone.predict([mrf])[0], before)  # ... predict is as fitted
+    assert clone.score([mrf], [truth]) == accuracy
 
 
 # -- several training MRFs --------------------------------------------------------------------
@@ -602,7 +599,7 @@ def test_two_boards_train_together_and_score_pools_pixels(cls):
     truth_list = [t for _, t in boards]
     predictions = fitted.predict(mrf_list)
     assert len(predictions) == 2
-    correct = [np.sum(p == t) for p, t in zip(predictions, truth_list, strict=True)]
+    correct = [np.sum(p.ravel() == t) for p, t in zip(predictions, truth_list, strict=True)]
     pooled = sum(correct) / sum(t.size for t in truth_list)
     per_board = np.mean([c / t.size for c, t in zip(correct, truth_list, strict=True)])
     assert pooled != pytest.approx(per_board)

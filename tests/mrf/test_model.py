@@ -127,3 +127,12 @@ def test_separability():
     ).is_separable
     zero_edges = small_mrf(edge_weights=[0.0, 0.0], cliques=[[0, 1], [2]], clique_weights=None)
     assert zero_edges.is_separable
+
+
+def test_help_of_map_documents_its_parameters():
+    import pydoc
+
+    text = pydoc.render_doc(BinaryMRF.map, renderer=pydoc.plaintext)
+    for name in ("envelope", "backend", "loss_augment", "backend_options", "Returns"):
+        assert f"{name}" in text.split("Parameters", 1)[1], name
+    assert "MapResult" in text

@@ -121,9 +121,10 @@ def test_fit_warns_at_the_iteration_cap_and_keeps_its_contract():
     assert {"outer", "iteration", "objective", "violation", "seconds"} <= set(model.history_[0])
     predicted = model.predict(batch)
     assert predicted.dtype == np.int8 and predicted.shape == (batch.n_nodes,)
-    model.set_params(C=5.0)
-    with pytest.raises(NotFittedError, match="C changed since fit"):
-        model.predict(batch)
+    # parameters set after fit wait for the next fit (n_lines splits θ: 5 would misread it)
+    model.set_params(C=5.0, n_lines=5)
+    np.testing.assert_array_equal(model.predict(batch), predicted)
+    np.testing.assert_array_equal(model.unary_diff(batch), batch.features @ model.unary_weights_)
 
 
 def test_bad_learner_input_is_rejected():

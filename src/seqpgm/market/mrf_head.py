@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,7 +25,6 @@ from numpy.typing import ArrayLike, NDArray
 from seqpgm.errors import DataError, InputError, NotFittedError
 from seqpgm.mrf.envelope import LowerLinearEnvelope
 from seqpgm.mrf.learning import _Estimator
-from seqpgm.mrf.qp import QPSolver
 from seqpgm.mrf.separable import SeparableBatch, separable_map
 from seqpgm.mrf.separable_learning import SeparableLatentSSVM
 
@@ -287,21 +286,20 @@ class SectorMRFHead(_Estimator):
 
     Parameters
     ----------
-    n_lines : int
-        K, the lines of each envelope (eq. 4.16).
-    C : float
-        Slack weight of the structural SVM (eq. 4.34).
+    learner : SeparableLatentSSVM, optional
+        The learner's settings: K lines per envelope (eq. 4.16), the slack weight C (eq.
+        4.34), iteration caps, tolerance, ``random_state``; it is copied at ``fit``, never
+        fitted itself. None: :meth:`default_learner`. As in scikit-learn, its parameters are
+        also the head's, ``head.set_params(learner__C=10.0)``.
     envelopes : {'shared', 'per_sector'}
         One envelope for all sectors (the thesis) or one per sector.
     fit_intercept : bool
         Append a constant feature, so the unary map has a bias.
-    max_outer, max_inner, tol, eps, random_state, verbose, qp_solver
-        As for :class:`~seqpgm.mrf.separable_learning.SeparableLatentSSVM`.
 
     Attributes
     ----------
     learner_ : SeparableLatentSSVM
-        The fitted learner.
+        The fitted learner (a copy of ``learner``).
     sector_names_ : tuple
         The sectors, in order of first appearance; envelope g of ``envelopes_`` is sector g
         when ``envelopes='per_sector'``.
@@ -321,44 +319,32 @@ class SectorMRFHead(_Estimator):
 
     def __init__(
         self,
-        n_lines: int = 10,
-        C: float = 1000.0,
+        learner: SeparableLatentSSVM | None = None,
         envelopes: EnvelopeSharing = "shared",
         fit_intercept: bool = True,
-        max_outer: int = 100,
-        max_inner: int = 1000,
-        tol: float = 1e-4,
-        eps: float = 1e-15,
-        random_state: int | np.random.Generator | None = None,
-        verbose: bool = False,
-        qp_solver: QPSolver | None = None,
     ) -> None:
-        self.n_lines = n_lines
-        self.C = C
+        self.learner = learner
         self.envelopes = envelopes
         self.fit_intercept = fit_intercept
-        self.max_outer = max_outer
-        self.max_inner = max_inner
-        self.tol = tol
-        self.eps = eps
-        self.random_state = random_state
-        self.verbose = verbose
-        self.qp_solver = qp_solver
+
+    @staticmethod
+    def default_learner(**params: Any) -> SeparableLatentSSVM:
+        """The learner of ``learner=None``: :class:`SeparableLatentSSVM` with the head's caps
+        (``max_inner=1000``, ``tol=1e-4``: a sector batch has many small cliques, whose cuts
+        converge slowly to the learner's own 1e-7) under ``params``."""
+        return SeparableLatentSSVM(**{"max_inner": 1000, "tol": 1e-4, **params})
 
     def _learner(self) -> SeparableLatentSSVM:
         if self.envelopes not in ("shared", "per_sector"):
             raise InputError(f"envelopes must be 'shared' or 'per_sector', got {self.envelopes!r}")
-        return SeparableLatentSSVM(
-            n_lines=self.n_lines,
-            C=self.C,
-            max_outer=self.max_outer,
-            max_inner=self.max_inner,
-            tol=self.tol,
-            eps=self.eps,
-            random_state=self.random_state,
-            verbose=self.verbose,
-            qp_solver=self.qp_solver,
-        )
+        if self.learner is None:
+            return self.default_learner()
+        if not isinstance(self.learner, SeparableLatentSSVM):
+            raise InputError(
+                f"learner must be a SeparableLatentSSVM or None, got {type(self.learner).__name__}"
+            )
+        # fitted as a copy, so the given learner keeps only its settings (scikit-learn's clone)
+        return SeparableLatentSSVM(**self.learner.get_params(deep=False))
 
     def _node_features(
         self, features: NDArray[np.float64], mask: NDArray[np.bool_]
@@ -439,18 +425,13 @@ class SectorMRFHead(_Estimator):
         self.n_inner_ = learner.n_inner_
         self.history_ = learner.history_
         self.fit_seconds_ = learner.fit_seconds_
-        self.fit_params_ = self.get_params()
+        self.fit_params_ = self.get_params(deep=False)
         return self
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "learner_"):
             raise NotFittedError(
                 "this SectorMRFHead is not fitted yet; call fit(features, labels, sectors) first"
-            )
-        if self.get_params() != self.fit_params_:
-            changed = sorted(k for k, v in self.get_params().items() if self.fit_params_[k] != v)
-            raise NotFittedError(
-                f"{', '.join(changed)} changed since fit; call fit again before predicting"
             )
 
     def _prepare(
@@ -492,7 +473,8 @@ class SectorMRFHead(_Estimator):
             present,
             self.sector_codes_,
             self.index_weights_,
-            per_sector_envelopes=self.envelopes == "per_sector",
+            # as fitted: set_params after fit waits for the next fit
+            per_sector_envelopes=self.fit_params_["envelopes"] == "per_sector",
         )
         # d is computed from the (T, S, F) table directly: no (M, F + 1) copy with the bias
         unary_diff = table[present] @ self.unary_weights_ + self.intercept_

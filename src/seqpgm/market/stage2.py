@@ -256,12 +256,10 @@ def run_stage2(
         raise _empty_split(dataset, FIT_SPLIT)
     if test_idx.size == 0:
         raise _empty_split(dataset, "test")
-    head = SectorMRFHead(
-        n_lines=config.mrf_lines,
-        C=config.mrf_c,
-        envelopes=config.mrf_envelopes,
-        random_state=config.seed,
+    learner = SectorMRFHead.default_learner(
+        n_lines=config.mrf_lines, C=config.mrf_c, random_state=config.seed
     )
+    head = SectorMRFHead(learner, envelopes=config.mrf_envelopes)
     val_logits = predict_logits(model, dataset, val_idx)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)

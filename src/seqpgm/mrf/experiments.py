@@ -265,7 +265,7 @@ def run_checkerboard(
         for method in methods:
             learner = _make_learner(method, config, seed)
             note = _fit(learner, train, train_truth)
-            prediction = learner.predict([test])[0]
+            prediction = learner.predict([test])[0].reshape(-1)  # truth is one label per node
             row = {
                 "kind": kind,
                 "seed": seed,

@@ -21,6 +21,7 @@ a constant. A learner that stops at an iteration cap warns with :class:`Converge
 
 from __future__ import annotations
 
+import copy
 import inspect
 import time
 import warnings
@@ -57,7 +58,14 @@ class ConvergenceWarning(UserWarning):
 
 # -- shared pieces ----------------------------------------------------------------------------
 class _Estimator:
-    """get_params / set_params / repr from the ``__init__`` signature (scikit-learn style)."""
+    """get_params / set_params / repr from the ``__init__`` signature (scikit-learn style).
+
+    Hyper-parameters set after ``fit`` take effect at the next ``fit``: ``predict`` and the
+    other methods that need learned state use the model as it was fitted
+    (:meth:`_as_fitted`), as scikit-learn's estimators do.
+    """
+
+    fit_params_: dict[str, Any]
 
     @classmethod
     def _param_names(cls) -> list[str]:
@@ -65,19 +73,67 @@ class _Estimator:
         return [name for name in signature.parameters if name != "self"]
 
     def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """Hyper-parameters as given to ``__init__``."""
-        return {name: getattr(self, name) for name in self._param_names()}
+        """Hyper-parameters as given to ``__init__``.
+
+        Parameters
+        ----------
+        deep : bool
+            Also those of the estimators among them, as ``name__parameter`` (e.g.
+            ``learner__C``), scikit-learn's convention.
+
+        Returns
+        -------
+        dict
+        """
+        params = {name: getattr(self, name) for name in self._param_names()}
+        if deep:
+            for name, value in list(params.items()):
+                if isinstance(value, _Estimator):
+                    inner = value.get_params(deep=True)
+                    params.update({f"{name}__{key}": v for key, v in inner.items()})
+        return params
 
     def set_params(self, **params: Any) -> _Estimator:
-        """Set hyper-parameters; unknown names are an error."""
+        """Set hyper-parameters, ``name__parameter`` for those of a nested estimator.
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        InputError
+            For an unknown name, or ``name__…`` where ``name`` holds no estimator.
+        """
         valid = set(self._param_names())
-        for name, value in params.items():
+        nested: dict[str, dict[str, Any]] = {}
+        for key, value in params.items():
+            name, _, inner = key.partition("__")
             if name not in valid:
                 raise InputError(
                     f"{type(self).__name__} has no parameter {name!r}; valid: {sorted(valid)}"
                 )
-            setattr(self, name, value)
+            if inner:
+                nested.setdefault(name, {})[inner] = value
+            else:
+                setattr(self, name, value)
+        # after the plain ones, so that learner=X, learner__C=1 sets C of the new X
+        for name, inner_params in nested.items():
+            estimator = getattr(self, name)
+            if not isinstance(estimator, _Estimator):
+                raise InputError(
+                    f"{type(self).__name__}.{name} is {estimator!r}, not an estimator, so "
+                    f"{', '.join(f'{name}__{key}' for key in inner_params)} cannot be set; give "
+                    f"{name}= an estimator first"
+                )
+            estimator.set_params(**inner_params)
         return self
+
+    def _as_fitted(self) -> Any:
+        """A shallow copy with the hyper-parameters of the last ``fit`` (call it once fitted)."""
+        view = copy.copy(self)
+        view.__dict__.update(self.fit_params_)
+        return view
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
@@ -173,17 +229,19 @@ class _EnvelopeLearner(_CuttingPlaneLearner):
             [self._joint_feature(m, y, theta) for m, y in zip(mrfs, labels, strict=True)]
         )
 
-    def _fitted_theta(self) -> NDArray[np.float64]:
+    def _fitted(self) -> tuple[_EnvelopeLearner, NDArray[np.float64]]:
+        """The model as fitted (see :meth:`_as_fitted`) and its θ as inference takes it."""
         if not hasattr(self, "theta_"):
             raise NotFittedError(
                 f"this {type(self).__name__} is not fitted yet; call fit(mrfs, labels) first"
             )
-        if self.get_params() != self.fit_params_:
-            changed = sorted(k for k, v in self.get_params().items() if self.fit_params_[k] != v)
-            raise NotFittedError(
-                f"{', '.join(changed)} changed since fit; call fit again before predicting"
-            )
-        return self.theta_ if self.learn_pairwise else self.theta_[:-1]
+        fitted = self._as_fitted()
+        return fitted, self.theta_ if fitted.learn_pairwise else self.theta_[:-1]
+
+    def _predict_flat(self, mrfs: Sequence[BinaryMRF]) -> list[NDArray[np.int8]]:
+        fitted, theta = self._fitted()
+        mrf_list, _ = _check_training_set(mrfs, None)
+        return [fitted._predict_one(m, theta) for m in mrf_list]
 
     def predict(self, mrfs: Sequence[BinaryMRF]) -> list[NDArray[np.int8]]:
         """MAP labels of each MRF under the learned parameters.
@@ -194,17 +252,20 @@ class _EnvelopeLearner(_CuttingPlaneLearner):
 
         Returns
         -------
-        list of ndarray of int8, each shape (n_nodes,)
-            ``mrf.to_image(labels)`` reshapes one to (H, W) for an MRF with a grid_shape.
+        list of ndarray of int8
+            Shape ``mrf.grid_shape`` (H, W) for an image MRF (``BinaryMRF.grid``, the
+            checkerboards), else (n_nodes,).
         """
-        theta = self._fitted_theta()
         mrf_list, _ = _check_training_set(mrfs, None)
-        return [self._predict_one(m, theta) for m in mrf_list]
+        return [
+            labels if mrf.grid_shape is None else mrf.to_image(labels)
+            for mrf, labels in zip(mrf_list, self._predict_flat(mrf_list), strict=True)
+        ]
 
     def score(self, mrfs: Sequence[BinaryMRF], labels: Sequence[ArrayLike]) -> float:
         """Pixel accuracy: the share of all nodes of all MRFs labelled correctly."""
         mrf_list, label_list = _check_training_set(mrfs, labels)
-        predictions = self.predict(mrf_list)
+        predictions = self._predict_flat(mrf_list)
         correct = sum(int(np.sum(p == y)) for p, y in zip(predictions, label_list, strict=True))
         return correct / sum(m.n_nodes for m in mrf_list)
 
@@ -658,7 +719,7 @@ class LatentSSVM(_LatentCCCP, _EnvelopeLearner):
         self.history_ = history
         self.converged_ = reason is None
         self.fit_seconds_ = time.perf_counter() - started
-        self.fit_params_ = self.get_params()
+        self.fit_params_ = self.get_params(deep=False)
         if reason is not None:
             self._warn_not_converged(reason)
         return self
@@ -837,7 +898,7 @@ class EnvelopeSSVM(_EnvelopeLearner):
         self.history_ = history
         self.converged_ = converged
         self.fit_seconds_ = time.perf_counter() - started
-        self.fit_params_ = self.get_params()
+        self.fit_params_ = self.get_params(deep=False)
         if not converged:
             self._warn_not_converged(f"it stopped at max_iter = {self.max_iter} iterations")
         return self

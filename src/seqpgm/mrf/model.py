@@ -474,5 +474,35 @@ class BinaryMRF:
         loss_augment: ArrayLike | None = None,
         **backend_options: float,
     ) -> MapResult:
-        """Exact MAP labelling by st-mincut (eq. 4.21); see :func:`seqpgm.mrf.map_inference`."""
+        """Exact MAP labelling by st-mincut (eq. 4.21), as :func:`seqpgm.mrf.map_inference`.
+
+        Parameters
+        ----------
+        envelope : LowerLinearEnvelope or sequence of them, optional
+            The higher-order potential ψ(W) = min_k (a_k·W + b_k) shared by every clique, or
+            one per clique. Required when the MRF has cliques; slopes and intercepts may have
+            any sign, redundant lines are allowed.
+        backend : {'auto', 'separable', 'pymaxflow', 'scipy'}
+            'auto' takes the closed form 'separable' when the cliques are disjoint and there
+            are no pairwise edges (:attr:`is_separable`), else PyMaxflow when installed, else
+            scipy. All are exact (scipy up to ``result.energy_error_bound``).
+        loss_augment : array_like of {0, 1}, shape (n,) or grid_shape, optional
+            Ground truth y*: minimise ``E(y) − Δ(y*, y)`` instead, Δ the normalised Hamming
+            loss (the loss-augmented inference of structural SVM learning).
+        **backend_options : float
+            ``scale`` of the scipy backend: capacities are rounded to integers after
+            multiplying by it (default: as large as int32 allows).
+
+        Returns
+        -------
+        MapResult
+            ``labels`` (shape (n,); ``image`` gives (H, W) for a grid), ``energy``, the latent
+            ``aux`` of every clique, the backend, timings and ``energy_error_bound``.
+
+        Raises
+        ------
+        InputError
+            For a missing or ill-shaped envelope, an unknown backend or option, or
+            ``loss_augment`` that is not one 0/1 label per node.
+        """
         return map_inference(self, envelope, backend, loss_augment, **backend_options)

@@ -306,7 +306,7 @@ class SeparableLatentSSVM(_LatentCCCP):
         self.history_ = history
         self.converged_ = reason is None
         self.fit_seconds_ = time.perf_counter() - started
-        self.fit_params_ = self.get_params()
+        self.fit_params_ = self.get_params(deep=False)
         if reason is not None:
             self._warn_not_converged(reason)
         return self
@@ -315,11 +315,6 @@ class SeparableLatentSSVM(_LatentCCCP):
         if not hasattr(self, "theta_"):
             raise NotFittedError(
                 f"this {type(self).__name__} is not fitted yet; call fit(batch, labels) first"
-            )
-        if self.get_params() != self.fit_params_:
-            changed = sorted(k for k, v in self.get_params().items() if self.fit_params_[k] != v)
-            raise NotFittedError(
-                f"{', '.join(changed)} changed since fit; call fit again before predicting"
             )
         self._check_batch(batch)
         if batch.features.shape[1] != self.n_features_in_:
@@ -336,12 +331,14 @@ class SeparableLatentSSVM(_LatentCCCP):
 
     def unary_diff(self, batch: SeparableBatch) -> NDArray[np.float64]:
         """d_i = vᵀφ_i of every node under the learned map, shape (M,)."""
-        return batch.features @ self._unary_weights(self._fitted_theta(batch))
+        fitted = self._as_fitted()  # set_params after fit waits for the next fit
+        return batch.features @ fitted._unary_weights(self._fitted_theta(batch))
 
     def predict(self, batch: SeparableBatch) -> NDArray[np.int8]:
         """MAP labels of every node under the learned envelopes and unary map, shape (M,)."""
         theta = self._fitted_theta(batch)
-        return self._map(batch, theta, batch.features @ self._unary_weights(theta))
+        fitted = self._as_fitted()  # set_params after fit waits for the next fit
+        return fitted._map(batch, theta, batch.features @ fitted._unary_weights(theta))
 
     def score(self, batch: SeparableBatch, labels: ArrayLike) -> float:
         """Node accuracy: the share of all nodes of the batch labelled correctly."""
