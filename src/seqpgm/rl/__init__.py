@@ -20,6 +20,9 @@ make_env
 train, evaluate
     One run with its directory (logs, checkpoints, resume, Ctrl-C), and the evaluation of a
     run.
+evaluate_policy
+    Stable-Baselines3's ``evaluate_policy(model, env, n_eval_episodes, deterministic)`` for an
+    agent object and an environment: (mean, std) of the returns, or every episode's.
 read_runs, learning_curves, plot_learning_curves, final_returns, results_table, upside_down_share
     Analysis of run directories (:mod:`seqpgm.rl.analysis`): the runs' settings, the thesis'
     learning curves and figure, final returns at a step and tables 3.1-3.2, and the share of
@@ -64,6 +67,7 @@ if TYPE_CHECKING:
         upside_down_share,
     )
     from seqpgm.rl.envs import make_env
+    from seqpgm.rl.evaluation import evaluate_policy
     from seqpgm.rl.training import evaluate, train
 
 __all__ = [
@@ -81,6 +85,7 @@ __all__ = [
     "WideSkillAction",
     "WideSkillActionConfig",
     "evaluate",
+    "evaluate_policy",
     "final_returns",
     "learning_curves",
     "make_env",
@@ -111,6 +116,7 @@ __getattr__, __dir__ = lazy_attributes(
         "WideSkillActionConfig": "seqpgm.rl.algos",
         "make_env": "seqpgm.rl.envs",
         "evaluate": "seqpgm.rl.training",
+        "evaluate_policy": "seqpgm.rl.evaluation",
         "train": "seqpgm.rl.training",
         "read_runs": "seqpgm.rl.analysis",
         "learning_curves": "seqpgm.rl.analysis",

@@ -22,6 +22,7 @@ run's seed and step count.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections.abc import Callable, Iterable
@@ -36,6 +37,7 @@ from numpy.typing import NDArray
 from seqpgm._util.keys import check_known_keys
 from seqpgm._util.threads import torch_threads
 from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.rl._progress import ProgressBar
 from seqpgm.rl.algos._epochs import run_epochs
 from seqpgm.rl.algos._noise import NoiseStream, RolloutNoise
 from seqpgm.rl.algos._params import FlatParameters
@@ -409,6 +411,7 @@ class OnPolicyAlgorithm:
         callback: Callback | None = None,
         logger: RolloutLogger | None = None,
         reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
     ) -> OnPolicyAlgorithm:
         """Train for ``total_timesteps`` environment steps (all envs), as Stable-Baselines3.
 
@@ -428,6 +431,9 @@ class OnPolicyAlgorithm:
             ``total_timesteps`` more steps; ``learn(a)`` then ``learn(b, False)`` is
             bit-identical to ``learn(a + b)`` when ``a`` is a multiple of
             ``rollout_length × num_envs``.
+        progress_bar : bool
+            Show a tqdm bar of the steps on stderr, with steps/s and the mean return of the
+            last 20 episodes, as Stable-Baselines3's ``learn(..., progress_bar=True)``.
 
         Returns
         -------
@@ -439,6 +445,8 @@ class OnPolicyAlgorithm:
             or total_timesteps <= 0
         ):
             raise InputError(f"total_timesteps must be a positive integer, got {total_timesteps!r}")
+        if not isinstance(progress_bar, bool):
+            raise InputError(f"progress_bar must be True or False, got {progress_bar!r}")
         if reset_num_timesteps:
             self.num_timesteps = 0
             self.recent_returns = []
@@ -448,14 +456,17 @@ class OnPolicyAlgorithm:
         if self._obs is None:
             self._start_episodes()
         self._logger = logger
+        bar = ProgressBar(int(total_timesteps), self.num_timesteps) if progress_bar else None
         # the run's thread count for training only: the caller's count is restored after
-        with torch_threads(self.config.num_threads):
+        with torch_threads(self.config.num_threads), bar or contextlib.nullcontext():
             while self.num_timesteps < target:
                 remaining = -(-(target - self.num_timesteps) // self.num_envs)
                 stats = self._iterate(remaining, logger)
                 self.num_updates += 1
                 if logger is not None:
                     logger.update(self.num_timesteps, stats)
+                if bar is not None:
+                    bar.update(self, stats)
                 if callback is not None and callback(self, stats) is False:
                     break
         return self
