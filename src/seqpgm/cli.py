@@ -14,6 +14,8 @@ from typing import Annotated
 import typer
 
 from seqpgm import __version__
+from seqpgm._util.options import Threads
+from seqpgm._util.threads import DEFAULT_THREADS, use_threads
 from seqpgm.errors import InterruptedRunError, SeqpgmError
 from seqpgm.market._cli import app as market_app
 from seqpgm.mrf._cli import app as mrf_app
@@ -30,9 +32,16 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-app.add_typer(mrf_app, name="mrf")
-app.add_typer(rl_app, name="rl")
-app.add_typer(market_app, name="market")
+# click would cut a group's help at its first period ("thesis ch."): each summary is given whole
+app.add_typer(mrf_app, name="mrf", short_help="Binary MRFs with lower linear envelope potentials.")
+app.add_typer(
+    rl_app, name="rl", short_help="Skill-Action RL and its baselines: train, evaluate, plot."
+)
+app.add_typer(
+    market_app,
+    name="market",
+    short_help="Stock movement prediction (thesis ch. 5): data to tables.",
+)
 
 
 def _print_version(value: bool) -> None:
@@ -53,17 +62,19 @@ def _root(
     """seqpgm command line."""
 
 
-@app.command()
+@app.command(short_help="Run the main jobs end to end on built-in data (minutes).")
 def demo(
     out: Annotated[Path, typer.Option(help="Directory for the demo's outputs.")] = Path("demo-out"),
     quick: Annotated[
         bool, typer.Option(help="A tiny market and one epoch for the market chain (for tests).")
     ] = False,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Run the main jobs end to end on built-in data, each for a short while.
 
     The demo's own outputs in OUT are replaced on every run.
     """
+    use_threads(threads)
     from seqpgm.mrf._cli import run_inference_demo
     from seqpgm.mrf.experiments import run_checkerboard
 
@@ -74,24 +85,25 @@ def demo(
         "monotonous", ("lssvm", "ssvm"), 1, out / "mrf-learning", echo=typer.echo, overwrite=True
     )
     typer.echo("== RL: a short Skill-Action run on InvertedPendulum-v5 (thesis Algorithm 1) ==")
-    _rl_demo(out / "rl-sa")
+    _rl_demo(out / "rl-sa", threads)
     typer.echo(
         "== Market: DARNN and DARNN+MRFs on a synthetic lead-lag market, table 5.2's layout "
         "and fig. 5.3 (thesis §5.2-5.4) =="
     )
     from seqpgm.market._cli import run_market_demo
 
-    run_market_demo(out / "market", epochs=1 if quick else 3, quick=quick)
+    run_market_demo(out / "market", epochs=1 if quick else 3, quick=quick, threads=threads)
     typer.echo(f"demo outputs are in {out}")
 
 
-def _rl_demo(out: Path) -> None:
+def _rl_demo(out: Path, threads: int) -> None:
     import shutil
 
     from seqpgm.rl.training import evaluate, train
 
     shutil.rmtree(out, ignore_errors=True)  # the demo's own run, replaced each time
-    summary = train("sa", "InvertedPendulum-v5", 20_480, 0, out, progress=False)
+    hparams = {"num_threads": threads}
+    summary = train("sa", "InvertedPendulum-v5", 20_480, 0, out, hparams=hparams, progress=False)
     result = evaluate(out, episodes=5, deterministic=True)
     typer.echo(
         f"SA, {summary['steps']} steps: mean training return of the last 20 episodes "

@@ -10,7 +10,9 @@ from typing import Annotated
 
 import typer
 
+from seqpgm._util.options import Threads
 from seqpgm._util.sweep_options import Address, Backend, SweepBackend, Workers
+from seqpgm._util.threads import DEFAULT_THREADS, torch_threads, use_threads
 
 app = typer.Typer(
     rich_markup_mode=None,  # plain help: square brackets stay, flags get no <bool>
@@ -87,7 +89,7 @@ class Split(StrEnum):
     all = "all"
 
 
-@app.command("validate")
+@app.command("validate", short_help="Check bar data; exit 1 when `train` would refuse it.")
 def validate(
     data: Annotated[Path, typer.Option(help="Bar file (.csv / .parquet) or a directory of them.")],
     tz: Annotated[str | None, typer.Option(help=TZ_HELP)] = None,
@@ -118,7 +120,7 @@ def validate(
         raise typer.Exit(code=1)
 
 
-@app.command("synth")
+@app.command("synth", short_help="Write a synthetic lead-lag market: minute bars, sectors.")
 def synth(
     out: Annotated[Path, typer.Option(help="Directory for bars.parquet and sectors.csv.")],
     sectors: Annotated[int, typer.Option(min=1, help="Number of sectors.")] = 4,
@@ -173,7 +175,7 @@ def synth(
         )
 
 
-@app.command("pse")
+@app.command("pse", short_help="Write real daily PSE bars and their sectors.")
 def pse(
     out: Annotated[
         Path, typer.Option(help="Directory for bars.parquet, sectors.csv and source.json.")
@@ -232,7 +234,7 @@ def pse(
     )
 
 
-@app.command("train")
+@app.command("train", short_help="Train a baseline, MMPL or an MRF model (table 5.2).")
 def train(
     data: Annotated[Path, typer.Option(help="Bar file or directory.")],
     out: Annotated[Path, typer.Option(help="Run directory.")],
@@ -325,7 +327,7 @@ def train(
     ] = None,
     tz: Annotated[str | None, typer.Option(help=TZ_HELP)] = None,
     adjust: Annotated[bool, typer.Option(help=ADJUST_HELP)] = False,
-    threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
+    threads: Threads = DEFAULT_THREADS,
     progress: Annotated[bool, typer.Option(help="Show progress bars.")] = True,
 ) -> None:
     """Train a baseline or MMPL (table 5.2) and evaluate it on the last days.
@@ -339,10 +341,7 @@ def train(
     from seqpgm.market.training import TrainConfig
     from seqpgm.market.training import train as run_training
 
-    if threads is not None:
-        import torch
-
-        torch.set_num_threads(threads)
+    use_threads(threads)
     config = TrainConfig(
         data=str(data),
         model=model.value,
@@ -374,7 +373,7 @@ def train(
     run_training(config, out, resume=resume, echo=typer.echo, progress=progress)
 
 
-@app.command("evaluate")
+@app.command("evaluate", short_help="Evaluate a trained run: accuracy, precision, recall, F1.")
 def evaluate(
     run: Annotated[Path, typer.Option(help="Run directory written by `train`.")],
     data: Annotated[
@@ -387,18 +386,20 @@ def evaluate(
     tz: Annotated[
         str | None, typer.Option(help="The exchange's time zone for --data (default: the run's).")
     ] = None,
+    threads: Threads = DEFAULT_THREADS,
 ) -> None:
     """Evaluate a trained run: accuracy, precision, recall, F1 (up positive), per symbol.
 
     Prints the pooled metrics beside the majority-class and always-up baselines, flags a
     model that predicts one class for every sample, and prints the table per symbol.
     """
+    use_threads(threads)
     from seqpgm.market.training import evaluate as run_evaluation
 
     run_evaluation(run, data, split.value, out, echo=typer.echo, tz=tz)
 
 
-@app.command("table")
+@app.command("table", short_help="Table 5.2's layout over market runs.")
 def table(
     runs: Annotated[
         list[Path],
@@ -428,7 +429,7 @@ def table(
     typer.echo(format_runs_table(read_runs(sweep_run_dirs(runs), stages), format.value))
 
 
-@app.command("consistency")
+@app.command("consistency", short_help="Fig. 5.3: consistency heatmaps over one sector.")
 def consistency(
     run: Annotated[Path, typer.Argument(help="Run directory of an MRF model.")],
     sector: Annotated[str, typer.Option(help="The sector whose symbols are compared.")],
@@ -451,7 +452,7 @@ def consistency(
     typer.echo(consistency_figure(run, sector, out, interval, scale.value))
 
 
-@app.command("sweep")
+@app.command("sweep", short_help="Train a grid of market runs, resumably.")
 def sweep_command(
     config: Annotated[
         Path,
@@ -529,7 +530,9 @@ def demo_verdict(metrics: dict, quick: bool) -> str:
     )
 
 
-def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
+def run_market_demo(
+    out: Path, epochs: int = 3, quick: bool = False, threads: int = DEFAULT_THREADS
+) -> str:
     """Table 5.2's chain on the default synthetic lead-lag market, printed as the table.
 
     Synthesises the market (``seqpgm market synth`` defaults: 4 sectors × 6 stocks × 20 days),
@@ -552,6 +555,8 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
         Training epochs of stage 1.
     quick : bool
         The tiny market instead of the default one.
+    threads : int
+        torch CPU threads of the training, restored after it.
 
     Returns
     -------
@@ -559,8 +564,6 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
         The table, as printed.
     """
     import shutil
-
-    import torch
 
     from seqpgm.market.consistency import consistency_figure
     from seqpgm.market.synthetic import write_synthetic
@@ -580,12 +583,10 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
     for earlier in ("run", "darnn", "mmpl"):  # the runs of earlier demos
         shutil.rmtree(out / earlier, ignore_errors=True)
     runs = []
-    threads = torch.get_num_threads()
     # batches of 256 small sequences: a second thread adds a third on an idle machine (DARNN
     # 1,466 → 1,938 samples/s) but, on a busy one, makes each step wait for a core (measured
-    # 8x slower with 2 threads beside 2 busy cores)
-    torch.set_num_threads(1)
-    try:
+    # 8x slower with 2 threads beside 2 busy cores): DEFAULT_THREADS = 1
+    with torch_threads(threads):
         for model in DEMO_MODELS:
             run = out / model
             for name in RUN_FILES:  # the demo's own outputs are replaced, nothing else
@@ -600,8 +601,6 @@ def run_market_demo(out: Path, epochs: int = 3, quick: bool = False) -> str:
             )
             run_training(config, run, echo=typer.echo, progress=False)
             runs.append(run)
-    finally:
-        torch.set_num_threads(threads)
     table = format_runs_table(read_runs(runs, stages=True))
     names = " ".join(map(str, runs))
     typer.echo(f"-- table 5.2's layout (seqpgm market table --stages {names}) --")

@@ -20,12 +20,19 @@ make_env
 train, evaluate
     One run with its directory (logs, checkpoints, resume, Ctrl-C), and the evaluation of a
     run.
+evaluate_policy
+    Stable-Baselines3's ``evaluate_policy(model, env, n_eval_episodes, deterministic)`` for an
+    agent object and an environment: (mean, std) of the returns, or every episode's.
 read_runs, learning_curves, plot_learning_curves, final_returns, results_table, upside_down_share
     Analysis of run directories (:mod:`seqpgm.rl.analysis`): the runs' settings, the thesis'
     learning curves and figure, final returns at a step and tables 3.1-3.2, and the share of
     evaluation steps a HalfCheetah agent spends upside down. They return pandas DataFrames.
 
-torch, gymnasium and pandas are imported when one of these is first used.
+torch, gymnasium and pandas are imported when one of these is first used. Importing this package
+registers the gymnasium ids ``seqpgm/Turkey-v0`` and ``seqpgm/TurkeyContinuous-v0`` (the turkey
+task of §3.4.1; at once if gymnasium is loaded, else when it is first imported), so
+``gym.make("seqpgm/Turkey-v0")`` and ``gym.register_envs(seqpgm.rl)`` work as with other
+gymnasium plug-ins.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from seqpgm._util.lazy import lazy_attributes
+from seqpgm.rl._gym_ids import register_on_import
 
 if TYPE_CHECKING:
     from seqpgm.rl.algos import (
@@ -59,6 +67,7 @@ if TYPE_CHECKING:
         upside_down_share,
     )
     from seqpgm.rl.envs import make_env
+    from seqpgm.rl.evaluation import evaluate_policy
     from seqpgm.rl.training import evaluate, train
 
 __all__ = [
@@ -76,6 +85,7 @@ __all__ = [
     "WideSkillAction",
     "WideSkillActionConfig",
     "evaluate",
+    "evaluate_policy",
     "final_returns",
     "learning_curves",
     "make_env",
@@ -85,6 +95,8 @@ __all__ = [
     "train",
     "upside_down_share",
 ]
+
+register_on_import()
 
 __getattr__, __dir__ = lazy_attributes(
     __name__,
@@ -104,6 +116,7 @@ __getattr__, __dir__ = lazy_attributes(
         "WideSkillActionConfig": "seqpgm.rl.algos",
         "make_env": "seqpgm.rl.envs",
         "evaluate": "seqpgm.rl.training",
+        "evaluate_policy": "seqpgm.rl.evaluation",
         "train": "seqpgm.rl.training",
         "read_runs": "seqpgm.rl.analysis",
         "learning_curves": "seqpgm.rl.analysis",

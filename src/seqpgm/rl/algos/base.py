@@ -22,6 +22,7 @@ run's seed and step count.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections.abc import Callable, Iterable
@@ -34,7 +35,9 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm._util.keys import check_known_keys
+from seqpgm._util.threads import torch_threads
 from seqpgm.errors import ConfigError, DataError, InputError
+from seqpgm.rl._progress import ProgressBar
 from seqpgm.rl.algos._epochs import run_epochs
 from seqpgm.rl.algos._noise import NoiseStream, RolloutNoise
 from seqpgm.rl.algos._params import FlatParameters
@@ -70,7 +73,9 @@ PREDICT_SEED_OFFSET = 2**32
 class OnPolicyConfig:
     """Hyper-parameters shared by the PPO-style algorithms (DAC's settings, thesis §3.5).
 
-    ``activation`` is that of every hidden layer (one of :data:`ACTIVATIONS`);
+    ``num_threads`` is torch's CPU thread count while :meth:`OnPolicyAlgorithm.learn` runs
+    (the caller's count is restored after it); ``activation`` is that of every hidden layer
+    (one of :data:`ACTIVATIONS`);
     ``time_limit`` one of :data:`TIME_LIMITS`, ``value_target`` one of :data:`VALUE_TARGETS`
     (the upstream codes' settings, docs/deviations.md).
     """
@@ -213,7 +218,6 @@ class OnPolicyAlgorithm:
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise InputError(f"seed must be a non-negative integer, got {seed!r}")
         self.config = self.config_class.from_dict(hparams, where=f"{self.algo_name} config")
-        torch.set_num_threads(self.config.num_threads)
         self.env_id = env
         self.seed = int(seed)
         self.num_envs = num_envs
@@ -407,6 +411,7 @@ class OnPolicyAlgorithm:
         callback: Callback | None = None,
         logger: RolloutLogger | None = None,
         reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
     ) -> OnPolicyAlgorithm:
         """Train for ``total_timesteps`` environment steps (all envs), as Stable-Baselines3.
 
@@ -426,6 +431,9 @@ class OnPolicyAlgorithm:
             ``total_timesteps`` more steps; ``learn(a)`` then ``learn(b, False)`` is
             bit-identical to ``learn(a + b)`` when ``a`` is a multiple of
             ``rollout_length × num_envs``.
+        progress_bar : bool
+            Show a tqdm bar of the steps on stderr, with steps/s and the mean return of the
+            last 20 episodes, as Stable-Baselines3's ``learn(..., progress_bar=True)``.
 
         Returns
         -------
@@ -437,6 +445,8 @@ class OnPolicyAlgorithm:
             or total_timesteps <= 0
         ):
             raise InputError(f"total_timesteps must be a positive integer, got {total_timesteps!r}")
+        if not isinstance(progress_bar, bool):
+            raise InputError(f"progress_bar must be True or False, got {progress_bar!r}")
         if reset_num_timesteps:
             self.num_timesteps = 0
             self.recent_returns = []
@@ -446,14 +456,19 @@ class OnPolicyAlgorithm:
         if self._obs is None:
             self._start_episodes()
         self._logger = logger
-        while self.num_timesteps < target:
-            remaining = -(-(target - self.num_timesteps) // self.num_envs)
-            stats = self._iterate(remaining, logger)
-            self.num_updates += 1
-            if logger is not None:
-                logger.update(self.num_timesteps, stats)
-            if callback is not None and callback(self, stats) is False:
-                break
+        bar = ProgressBar(int(total_timesteps), self.num_timesteps) if progress_bar else None
+        # the run's thread count for training only: the caller's count is restored after
+        with torch_threads(self.config.num_threads), bar or contextlib.nullcontext():
+            while self.num_timesteps < target:
+                remaining = -(-(target - self.num_timesteps) // self.num_envs)
+                stats = self._iterate(remaining, logger)
+                self.num_updates += 1
+                if logger is not None:
+                    logger.update(self.num_timesteps, stats)
+                if bar is not None:
+                    bar.update(self, stats)
+                if callback is not None and callback(self, stats) is False:
+                    break
         return self
 
     def _iterate(self, remaining: int, logger: RolloutLogger | None) -> dict[str, float]:
