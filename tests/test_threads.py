@@ -50,6 +50,26 @@ def test_building_and_training_an_agent_keep_the_callers_count(outside_count):
     assert torch.get_num_threads() == outside_count  # and gives the count back
 
 
+@pytest.mark.parametrize("algo", ["ppo", "sa", "dac", "sac", "sa-sac"])
+def test_an_agent_is_a_function_of_its_config_whatever_the_callers_count(algo, outside_count):
+    """The networks' orthogonal initialisation depends on the thread count: it runs with the
+    run's (1), so the caller's 3 threads give the parameters 1 thread gives."""
+    from seqpgm.rl.algos import ALGORITHMS
+
+    def parameters():
+        agent = ALGORITHMS[algo]("InvertedPendulum-v5", seed=0)
+        values = [p.detach().clone() for p in agent.net.parameters()]
+        agent.close()
+        return values
+
+    under_three = parameters()
+    assert torch.get_num_threads() == outside_count
+    torch.set_num_threads(1)
+    under_one = parameters()
+    torch.set_num_threads(outside_count)
+    assert all(torch.equal(a, b) for a, b in zip(under_three, under_one, strict=True))
+
+
 def test_torch_threads_is_scoped_and_checked(outside_count):
     with seqpgm.torch_threads(1):
         assert torch.get_num_threads() == 1

@@ -226,7 +226,10 @@ class OnPolicyAlgorithm:
         self.obs_dim = int(np.prod(self.envs.single_observation_space.shape))
         self.action_dim = int(np.prod(self.envs.single_action_space.shape))
         torch.manual_seed(self.seed)
-        self.net = self._build()
+        # the networks' initialisation (orthogonal: a QR decomposition) depends on the thread
+        # count, so it runs with the run's, as learn() does: a run is a function of its config
+        with torch_threads(self.config.num_threads):
+            self.net = self._build()
         # one flat parameter buffer for fused Adam, clipping and zeroing, with a frozen mask
         self._params = FlatParameters(self.net)
         self._params.groups.update(self._extra_parameter_groups(self._params.groups))

@@ -47,6 +47,7 @@ import torch
 from numpy.typing import NDArray
 
 from seqpgm._util.keys import check_known_keys
+from seqpgm._util.threads import torch_threads
 from seqpgm.errors import ConfigError, DataError, InputError
 from seqpgm.rl.algos._params import FlatParameters
 from seqpgm.rl.algos.base import (
@@ -314,7 +315,6 @@ class OffPolicyAlgorithm:
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
             raise InputError(f"seed must be a non-negative integer, got {seed!r}")
         self.config = self.config_class.from_dict(hparams, where=f"{self.algo_name} config")
-        torch.set_num_threads(self.config.num_threads)
         self.env_id = env
         self.seed = int(seed)
         self.num_envs = num_envs
@@ -324,7 +324,10 @@ class OffPolicyAlgorithm:
         self.obs_dim = int(np.prod(self.envs.single_observation_space.shape))
         self.action_dim = int(np.prod(self.envs.single_action_space.shape))
         torch.manual_seed(self.seed)
-        self.net = self._build()
+        # built and trained with the run's thread count (the initialisation depends on it);
+        # the caller's count is restored after each
+        with torch_threads(self.config.num_threads):
+            self.net = self._build()
         self.target = _Targets(self.net, self._target_names())  # before the flattening
         self._params = FlatParameters(self.net)
         self._params.groups.update(self._extra_parameter_groups(self._params.groups))
@@ -478,14 +481,15 @@ class OffPolicyAlgorithm:
         if self._obs is None:
             self._start_episodes()
         self._logger = logger
-        while self.num_timesteps < target:
-            remaining = -(-(target - self.num_timesteps) // self.num_envs)
-            stats = self._iterate(min(self.config.log_every, remaining), logger)
-            self.num_updates += 1
-            if logger is not None:
-                logger.update(self.num_timesteps, stats)
-            if callback is not None and callback(self, stats) is False:
-                break
+        with torch_threads(self.config.num_threads):
+            while self.num_timesteps < target:
+                remaining = -(-(target - self.num_timesteps) // self.num_envs)
+                stats = self._iterate(min(self.config.log_every, remaining), logger)
+                self.num_updates += 1
+                if logger is not None:
+                    logger.update(self.num_timesteps, stats)
+                if callback is not None and callback(self, stats) is False:
+                    break
         return self
 
     def _start_episodes(self) -> None:
