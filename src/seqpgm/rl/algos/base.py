@@ -357,16 +357,14 @@ class OnPolicyAlgorithm:
     def _critic_targets(
         self, batch: dict[str, torch.Tensor], lambda_returns: torch.Tensor
     ) -> torch.Tensor:
-        """The critic's regression targets, shaped as ``lambda_returns`` (T, N) or (T, N, K):
-        GAE's λ-returns themselves, or (``value_target = "discounted_return"``) the rollout's
-        bootstrapped discounted returns, the same for every value stream."""
+        """The critic's regression targets (T, N): GAE's λ-returns ``lambda_returns``
+        themselves, or (``value_target = "discounted_return"``) the rollout's bootstrapped
+        discounted returns, which are the same for every value stream (SA's, DAC's two)."""
         if self.config.value_target == "lambda_return":
             return lambda_returns
-        returns = discounted_returns(
+        return discounted_returns(
             batch["reward"], batch["done"], batch["last_value"], self.config.gamma
         )
-        extra = lambda_returns.dim() - returns.dim()
-        return returns.reshape(*returns.shape, *(1,) * extra).expand_as(lambda_returns)
 
     def _train_epochs(
         self,
