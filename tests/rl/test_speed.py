@@ -115,3 +115,22 @@ def test_rl_table_prints_the_steps_table_on_request(tmp_path):
     assert "| ppo | **50k ± 0k** (2 of 2) |" in result.output
     bad = CliRunner().invoke(app, [*args, "--steps-to", "40", "--steps-to", "50"])
     assert bad.exit_code != 0 and "a second default target" in str(bad.exception)
+
+
+def test_the_committed_table31_evidence_rebuilds_its_table():
+    """evidence/table31 holds finished runs of experiments/table31.toml: each reads back as a
+    run of 1M steps, and the table and its steps-to table build from them alone."""
+    from pathlib import Path
+
+    from seqpgm.rl.analysis import results_table
+    from seqpgm.sweep.plan import sweep_run_dirs
+
+    evidence = Path(__file__).resolve().parents[2] / "evidence" / "table31"
+    runs = sweep_run_dirs([evidence])
+    assert runs and all((run / "progress.csv").is_file() for run in runs)
+    final = final_returns(runs, at=1_000_000, upside_down=False)
+    assert final["reached"].all() and final["final_return"].notna().all()
+    assert set(final["env"]) <= {"HalfCheetah-v5", "Swimmer-v5", "HumanoidStandup-v5", "Reacher-v5"}
+    assert "| sa |" in results_table(final)
+    targets = [f"{env}=0" for env in set(final["env"])]  # every env's column, whatever it holds
+    assert "Steps to the target return" in steps_to_table(steps_to_return(runs, targets, final))
