@@ -27,7 +27,8 @@ from numpy.typing import NDArray
 
 from seqpgm.errors import ConfigError
 from seqpgm.rl.algos.base import RolloutLogger
-from seqpgm.rl.algos.off_policy import OffPolicyAlgorithm, OffPolicyConfig, _check_int
+from seqpgm.rl.algos.off_policy import OffPolicyAlgorithm, OffPolicyConfig
+from seqpgm.rl.algos.off_policy_config import _check_int
 from seqpgm.rl.algos.options import OptionState
 from seqpgm.rl.sac_losses import (
     arrival_soft_value,
